@@ -1,0 +1,29 @@
+"""Packaging of ssl_omni_control: one ROS 2 package holding three Python packages."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE_NAME = 'ssl_omni_control'
+
+setup(
+    name=PACKAGE_NAME,
+    version='0.1.0',
+    packages=find_packages(include=['ssl_omni_control*', 'ssl_omni_sim*', 'msg_adapters*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE_NAME]),
+        ('share/' + PACKAGE_NAME, ['package.xml']),
+        ('share/' + PACKAGE_NAME + '/config', glob('config/*.yaml')),
+    ],
+    install_requires=['setuptools', 'numpy', 'scipy', 'PyYAML'],
+    zip_safe=True,
+    maintainer='ssl_omni_control developers',
+    maintainer_email='ssl-omni-control@example.org',
+    description='Model, simulated plant and controllers of an omnidirectional SSL robot.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'ssl_omni = ssl_omni_control.cli:main',
+        ],
+    },
+)

@@ -1,0 +1,1 @@
+"""Simulated plant of the omnidirectional robot and the closed-loop tools."""
