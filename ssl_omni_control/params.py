@@ -25,7 +25,7 @@ import numpy as np
 import yaml
 
 #: Parameter sections this package owns; an unknown name inside one of them is an error.
-OWNED_SECTIONS = ('robot', 'motor', 'wheel')
+OWNED_SECTIONS = ('robot', 'motor', 'wheel', 'plant', 'controller')
 
 DOUBLE = 'double'
 DOUBLE_ARRAY = 'double_array'
@@ -134,6 +134,72 @@ PARAMETER_SPECS: Tuple[ParamSpec, ...] = (
           NON_NEGATIVE),
     _spec('wheel.viscous_friction', DOUBLE, None, 'N*m*s/rad',
           'Wheel viscous friction B_w (eq. 17).', NON_NEGATIVE),
+    # The simulated plant (ssl_omni_sim).
+    _spec('plant.model', STRING, 'seed', '',
+          "'seed': eq. (25) as the report has it (with E2's back-EMF); 'rigid_body': adds the "
+          'velocity-product term of MODEL_NOTES E3.', choices=('seed', 'rigid_body')),
+    _spec('plant.driver', STRING, 'voltage_limited', '',
+          "'voltage_limited': a current-loop driver clamped by the supply voltage; "
+          "'ideal_current': eq. (21) with the clamped currents and no voltage limit.",
+          choices=('voltage_limited', 'ideal_current')),
+    _spec('plant.rate_hz', DOUBLE, 1000.0, 'Hz', 'Fixed integration rate of the plant.',
+          POSITIVE),
+    _spec('plant.odom_rate_hz', DOUBLE, 100.0, 'Hz', 'Rate of the odom messages.', POSITIVE),
+    _spec('plant.real_time_factor', DOUBLE, 1.0, '1',
+          'Simulated seconds per wall-clock second; 0 runs as fast as it can.', NON_NEGATIVE),
+    _spec('plant.encoder_noise_std', DOUBLE, 0.0, 'rad/s',
+          'Standard deviation of the white noise on the measured wheel speeds.', NON_NEGATIVE,
+          read_only=False),
+    _spec('plant.noise_seed', INTEGER, 0, '', 'Seed of the encoder noise generator.',
+          NON_NEGATIVE),
+    _spec('plant.command_timeout', DOUBLE, 0.1, 's',
+          'No valid current command for this long means zero current (watchdog).', POSITIVE,
+          read_only=False),
+    # The controller (ssl_omni_control).
+    _spec('controller.mode', STRING, 'lqr', '',
+          "'lqr': discrete LQR with integral action on the coupled model (21); 'siso': one "
+          'PI loop per wheel on the model (22).', choices=('lqr', 'siso'), read_only=False),
+    _spec('controller.rate_hz', DOUBLE, 1000.0, 'Hz', 'Control rate.', POSITIVE),
+    _spec('controller.max_linear_velocity', DOUBLE, 3.0, 'm/s',
+          'Limit on the magnitude of [v, v_n].', POSITIVE, read_only=False),
+    _spec('controller.max_angular_velocity', DOUBLE, 10.0, 'rad/s', 'Limit on |omega|.',
+          POSITIVE, read_only=False),
+    _spec('controller.max_linear_acceleration', DOUBLE, 4.0, 'm/s^2',
+          'Limit on the magnitude of the reference acceleration [v, v_n].', POSITIVE,
+          read_only=False),
+    _spec('controller.max_angular_acceleration', DOUBLE, 40.0, 'rad/s^2',
+          'Limit on the reference angular acceleration.', POSITIVE, read_only=False),
+    _spec('controller.voltage_margin', DOUBLE, 0.9, '1',
+          'Fraction of the supply voltage the wheel-speed limit may use.', EFFICIENCY,
+          read_only=False),
+    _spec('controller.feedforward', BOOL, True, '',
+          'Add the currents that eq. (21) needs for the reference.', read_only=False),
+    _spec('controller.siso.bandwidth_hz', DOUBLE, 15.0, 'Hz',
+          'Natural frequency of each wheel speed loop.', POSITIVE, read_only=False),
+    _spec('controller.siso.damping', DOUBLE, 1.0, '1', 'Damping ratio of each wheel loop.',
+          POSITIVE, read_only=False),
+    _spec('controller.siso.inertia', STRING, 'corrected', '',
+          "'corrected': design on I'_d of eq. (22); 'motor_only': on J_eq alone.",
+          choices=('corrected', 'motor_only'), read_only=False),
+    _spec('controller.siso.kp', DOUBLE_ARRAY, [], 'A*s/rad',
+          'Hand-set proportional gains: empty (designed), one value, or one per wheel.',
+          NON_NEGATIVE, read_only=False),
+    _spec('controller.siso.ki', DOUBLE_ARRAY, [], 'A/rad',
+          'Hand-set integral gains: empty (designed), one value, or one per wheel.',
+          NON_NEGATIVE, read_only=False),
+    _spec('controller.lqr.q_speed', DOUBLE, 1.0, '1/(rad/s)^2',
+          'LQR weight on the wheel speed error.', NON_NEGATIVE, read_only=False),
+    _spec('controller.lqr.q_integral', DOUBLE, 1000.0, '1/rad^2',
+          'LQR weight on the integral of the wheel speed error.', POSITIVE, read_only=False),
+    _spec('controller.lqr.r_current', DOUBLE, 0.05, '1/A^2', 'LQR weight on the current.',
+          POSITIVE, read_only=False),
+    _spec('controller.cmd_vel_timeout', DOUBLE, 0.5, 's',
+          'A cmd_vel older than this brings the reference to zero; 0 disables.', NON_NEGATIVE,
+          read_only=False),
+    _spec('controller.feedback_timeout', DOUBLE, 0.05, 's',
+          'wheel_states older than this means zero current.', POSITIVE, read_only=False),
+    _spec('controller.use_stamped_cmd_vel', BOOL, False, '',
+          'Subscribe geometry_msgs/TwistStamped instead of Twist.'),
 )
 
 SPECS_BY_NAME: Dict[str, ParamSpec] = {spec.name: spec for spec in PARAMETER_SPECS}
@@ -180,12 +246,67 @@ class WheelParams:
 
 
 @dataclass(frozen=True)
+class PlantParams:
+    """Options of the simulated plant (ssl_omni_sim)."""
+
+    model: str
+    driver: str
+    rate_hz: float
+    odom_rate_hz: float
+    real_time_factor: float
+    encoder_noise_std: float
+    noise_seed: int
+    command_timeout: float
+
+
+@dataclass(frozen=True)
+class SisoParams:
+    """Per-wheel PI design (report eq. 22); empty gain tuples mean designed gains."""
+
+    bandwidth_hz: float
+    damping: float
+    inertia: str
+    kp: Tuple[float, ...]
+    ki: Tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class LqrParams:
+    """Weights of the discrete LQR with integral action."""
+
+    q_speed: float
+    q_integral: float
+    r_current: float
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Reference limits, loop design and safety timeouts of the controller."""
+
+    mode: str
+    rate_hz: float
+    max_linear_velocity: float
+    max_angular_velocity: float
+    max_linear_acceleration: float
+    max_angular_acceleration: float
+    voltage_margin: float
+    feedforward: bool
+    siso: SisoParams
+    lqr: LqrParams
+    cmd_vel_timeout: float
+    feedback_timeout: float
+    use_stamped_cmd_vel: bool
+
+
+@dataclass(frozen=True)
 class OmniParams:
     """The whole validated configuration."""
 
     robot: RobotParams
     motor: MotorParams
     wheel: WheelParams
+    plant: PlantParams
+    controller: ControllerParams
 
 
 def _coerce(spec: ParamSpec, value: Any) -> Any:
@@ -269,16 +390,41 @@ def params_from_flat(flat: Mapping[str, Any]) -> OmniParams:
     check_names(flat)
     values = resolve_values(flat)
     robot = _robot_params(values)
-    motor = MotorParams(**{name.split('.', 1)[1]: values[name]
-                           for name in SPECS_BY_NAME if name.startswith('motor.')})
-    wheel = WheelParams(inertia=values['wheel.inertia'],
-                        viscous_friction=values['wheel.viscous_friction'])
+    motor = MotorParams(**_section(values, 'motor.'))
+    wheel = WheelParams(**_section(values, 'wheel.'))
+    plant = PlantParams(**_section(values, 'plant.'))
+    if plant.odom_rate_hz > plant.rate_hz:
+        raise ConfigError('plant.odom_rate_hz', f'must be <= plant.rate_hz ({plant.rate_hz:g})',
+                          plant.odom_rate_hz)
+    controller = _controller_params(values, robot.wheel_count)
     equivalent_inertia = (motor.gear_ratio ** 2 * motor.gear_efficiency * motor.rotor_inertia
                           + wheel.inertia)
     if equivalent_inertia <= 0.0:
         raise ConfigError('motor.rotor_inertia', 'and wheel.inertia must not both be 0: '
                           'J_eq = N^2 eta J_m + J_w = 0 makes H_j singular (MODEL_NOTES P1)')
-    return OmniParams(robot=robot, motor=motor, wheel=wheel)
+    return OmniParams(robot=robot, motor=motor, wheel=wheel, plant=plant, controller=controller)
+
+
+def _section(values: Mapping[str, Any], prefix: str) -> Dict[str, Any]:
+    """Return the values under ``prefix`` (one level), keyed by their last name."""
+    return {name[len(prefix):]: value for name, value in values.items()
+            if name.startswith(prefix) and '.' not in name[len(prefix):]}
+
+
+def _controller_params(values: Mapping[str, Any], wheel_count: int) -> ControllerParams:
+    siso = _section(values, 'controller.siso.')
+    for gain in ('kp', 'ki'):
+        given = siso[gain]
+        if len(given) not in (0, 1, wheel_count):
+            raise ConfigError(f'controller.siso.{gain}',
+                              f'must be empty, one value or one per wheel ({wheel_count})',
+                              given)
+        siso[gain] = tuple(given * wheel_count if len(given) == 1 else given)
+    if bool(siso['kp']) != bool(siso['ki']):
+        raise ConfigError('controller.siso.ki', 'must be given together with controller.siso.kp')
+    top = _section(values, 'controller.')
+    return ControllerParams(siso=SisoParams(**siso),
+                            lqr=LqrParams(**_section(values, 'controller.lqr.')), **top)
 
 
 def _robot_params(values: Mapping[str, Any]) -> RobotParams:
