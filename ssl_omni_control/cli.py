@@ -1,4 +1,5 @@
-"""The ``ssl_omni`` command line: thin over the model, control and simulation modules.
+"""
+The ``ssl_omni`` command line: thin over the model, control and simulation modules.
 
 Subcommands:
 
@@ -117,7 +118,7 @@ def _print_model(model: OmniModel, figures: Dict[str, object], config: str) -> N
     for name, corrected, motor_only in zip(coupling['modes'],
                                            coupling['relative_mode_inertia_corrected'],
                                            coupling['relative_mode_inertia_motor_only']):
-        print(f'    {name:34s} {corrected:7.3f} of I\'_d   {motor_only:7.3f} of J_eq')
+        print(f"    {name:34s} {corrected:7.3f} of I'_d   {motor_only:7.3f} of J_eq")
     band = coupling['frequencies_hz'][-1]
     print(f'  relative gain array, largest |RGA - I| up to {band:g} Hz: '
           f'{coupling["rga_max_deviation"]:.3f}')
@@ -140,7 +141,7 @@ def _command_model(arguments: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """Return the parser of ``ssl_omni`` and its subcommands."""
-    parser = _Parser(prog='ssl_omni', description=__doc__.splitlines()[0])
+    parser = _Parser(prog='ssl_omni', description=__doc__.strip().splitlines()[0])
     commands = parser.add_subparsers(dest='command', metavar='COMMAND', parser_class=_Parser)
     commands.required = True
     model = commands.add_parser('model', help="print the robot's matrices (report eqs. 1-26)")

@@ -1,4 +1,5 @@
-"""Coupling between the wheels, in numbers: the SISO-versus-MIMO question of report §6.
+"""
+Coupling between the wheels, in numbers: the SISO-versus-MIMO question of report §6.
 
 Three views of the current-to-speed model (21), H_j omega' + C_j omega = k_j j:
 
@@ -38,7 +39,8 @@ def frequency_response(model: OmniModel, frequency_hz: float) -> np.ndarray:
 
 
 def mode_inertias(model: OmniModel, design_inertia: np.ndarray) -> Dict[str, np.ndarray]:
-    """Return the robot's modes and their inertia relative to per-wheel ``design_inertia``.
+    """
+    Return the robot's modes and their inertia relative to per-wheel ``design_inertia``.
 
     Solves ``H_j x = lambda diag(design_inertia) x``. Each mode's body twist (r M⁺ x, the
     direction the robot moves when the wheels turn as x) and its share outside range(M)
@@ -96,7 +98,8 @@ def _mode_name(twist: np.ndarray, null_share: float, distance: float) -> str:
 
 def coupling_figures(model: OmniModel, *, bandwidth_hz: float = 20.0,
                      points: int = 25) -> CouplingFigures:
-    """Return the coupling figures of ``model`` over 0.1 Hz to ``bandwidth_hz``.
+    """
+    Return the coupling figures of ``model`` over 0.1 Hz to ``bandwidth_hz``.
 
     The verdict is ``'weak'`` when every mode's inertia is within 10% of I'_d (an
     inertia-corrected SISO loop keeps its design bandwidth in every direction), ``'strong'``

@@ -1,4 +1,5 @@
-"""Wheel-space dynamics of the robot with motors and wheels (report §§4-5, eqs. 10-26).
+"""
+Wheel-space dynamics of the robot with motors and wheels (report §§4-5, eqs. 10-26).
 
 All matrices are in SI units with wheel speeds omega_w [rad/s] as the state. :class:`OmniModel`
 computes every quantity once from validated parameters; the functions below are the equations
@@ -18,7 +19,8 @@ from ssl_omni_control.params import MotorParams, OmniParams, WheelParams
 
 def body_inertia_matrix(mass: float, inertia: float,
                         com_offset: Tuple[float, float]) -> np.ndarray:
-    """Return D, the kinetic-energy matrix of the body twist: T = ½ v_rᵀ D v_r (eqs. 10, 11).
+    """
+    Return D, the kinetic-energy matrix of the body twist: T = ½ v_rᵀ D v_r (eqs. 10, 11).
 
     With the centre of mass at [x_cm, y_cm] from the reference point,
     ``v_cm = [v - omega y_cm, v_n + omega x_cm]``, hence
@@ -35,7 +37,8 @@ def body_inertia_matrix(mass: float, inertia: float,
 
 def robot_inertia_matrix(matrix_pinv: np.ndarray, wheel_radius: float,
                          body_inertia: np.ndarray) -> np.ndarray:
-    """Return H_r = r² (M⁺)ᵀ D M⁺ [kg*m²], the body's inertia seen by the wheels (eqs. 12-16).
+    """
+    Return H_r = r² (M⁺)ᵀ D M⁺ [kg*m²], the body's inertia seen by the wheels (eqs. 12-16).
 
     The Hessian of T(omega_w) with v_r = r M⁺ omega_w substituted (eq. 12). For x_cm = y_cm = 0
     and the report's layout it has I_d, I_wc and I_sc of eqs. (14)-(16). Rank 3 for any n
@@ -61,7 +64,8 @@ def current_gain(motor: MotorParams) -> float:
 
 
 def back_emf_damping(motor: MotorParams) -> float:
-    """Return N² eta K² / R [N*m*s/rad], the damping of the back-EMF (eq. 25 with E2).
+    """
+    Return N² eta K² / R [N*m*s/rad], the damping of the back-EMF (eq. 25 with E2).
 
     The motor turns at N omega_w, so its back-EMF is K N omega_w (MODEL_NOTES E2; the report's
     eq. 23 prints K omega_w, which is right only for N = 1).
@@ -77,7 +81,8 @@ def voltage_gain(motor: MotorParams) -> float:
 
 def state_space(inertia: np.ndarray, damping: np.ndarray,
                 gain: float) -> Tuple[np.ndarray, np.ndarray]:
-    """Return A = -H⁻¹C and B = k H⁻¹ of omega_w' = A omega_w + B u (eq. 26).
+    """
+    Return A = -H⁻¹C and B = k H⁻¹ of omega_w' = A omega_w + B u (eq. 26).
 
     ``inertia`` is H_j (or H_v = H_j), ``damping`` C_j (or C_v), ``gain`` k_j (or k_v).
     """
@@ -87,7 +92,8 @@ def state_space(inertia: np.ndarray, damping: np.ndarray,
 
 def discretize_zoh(state_matrix: np.ndarray, input_matrix: np.ndarray,
                    period: float) -> Tuple[np.ndarray, np.ndarray]:
-    """Return the exact zero-order-hold discretization (A_d, B_d) of (A, B) at ``period`` [s].
+    """
+    Return the exact zero-order-hold discretization (A_d, B_d) of (A, B) at ``period`` [s].
 
     ``A_d = exp(A T)`` and ``B_d = ∫₀ᵀ exp(A s) ds B``, both from one matrix exponential of
     the augmented matrix ``[[A, B], [0, 0]] T`` (Van Loan), so it holds for singular A too.
@@ -104,7 +110,8 @@ def discretize_zoh(state_matrix: np.ndarray, input_matrix: np.ndarray,
 
 def velocity_product_body(twist: np.ndarray, mass: float,
                           com_offset: Tuple[float, float]) -> np.ndarray:
-    """Return c(v_r) [N, N, N*m], the velocity-product term of a rotating body (MODEL_NOTES E3).
+    """
+    Return c(v_r) [N, N, N*m], the velocity-product term of a rotating body (MODEL_NOTES E3).
 
     Newton-Euler in base_link: ``D v_r' + c(v_r) = F_r`` with
     ``c = [-m omega (v_n + omega x_cm), m omega (v - omega y_cm), m omega (x_cm v + y_cm v_n)]``.
@@ -134,7 +141,8 @@ def _frozen(array: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class OmniModel:
-    """Every matrix of the report for one validated configuration, computed once.
+    """
+    Every matrix of the report for one validated configuration, computed once.
 
     Attributes follow the report's names: ``M`` (n, 3) and ``M_pinv`` (3, n) of eqs. (2), (5);
     ``D`` (3, 3) and ``H_r`` (n, n) of eqs. (10)-(16); ``J_eq``, ``B_eq``, ``k_j`` and
@@ -192,7 +200,7 @@ class OmniModel:
 
     @property
     def wheel_count(self) -> int:
-        """Number of wheels n."""
+        """Return the number of wheels n."""
         return self.params.robot.wheel_count
 
     @property
@@ -220,7 +228,8 @@ class OmniModel:
 
     def discretized(self, rate_hz: float, *,
                     input_kind: str = 'current') -> Tuple[np.ndarray, np.ndarray]:
-        """Return (A_d, B_d), the exact ZOH discretization of eq. (26) at ``rate_hz``.
+        """
+        Return (A_d, B_d), the exact ZOH discretization of eq. (26) at ``rate_hz``.
 
         ``input_kind`` is ``'current'`` (eq. 21, u = j [A]) or ``'voltage'`` (eq. 25, u = V).
         """
@@ -235,7 +244,8 @@ class OmniModel:
         return discretize_zoh(*pair, 1.0 / rate_hz)
 
     def free_speed_limit(self) -> float:
-        """Return the largest steady wheel speed the supply allows at no load [rad/s].
+        """
+        Return the largest steady wheel speed the supply allows at no load [rad/s].
 
         From eq. (25) at steady state with one wheel alone: (B_eq + N² eta K²/R) omega = k_v V.
         """

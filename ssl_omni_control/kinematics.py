@@ -1,4 +1,5 @@
-"""Kinematics of an omnidirectional robot with n wheels (report §3, eqs. 1-7).
+"""
+Kinematics of an omnidirectional robot with n wheels (report §3, eqs. 1-7).
 
 Frames follow REP-103: the body twist ``v_r = [v, v_n, omega]`` is forward, left and
 counter-clockwise in ``base_link``. Wheel speeds are positive counter-clockwise about the robot
@@ -12,7 +13,8 @@ import numpy as np
 
 def wheel_matrix(angles: Sequence[float], betas: Sequence[float],
                  distances: Sequence[float]) -> np.ndarray:
-    """Return M, the map from body twist to wheel rim speeds (eqs. 1 and 2).
+    """
+    Return M, the map from body twist to wheel rim speeds (eqs. 1 and 2).
 
     Row i is ``[-sin(alpha_i + beta_i), cos(alpha_i + beta_i), l_i cos(beta_i)]``, so that
     ``r * omega_w = M @ v_r``.
@@ -41,7 +43,8 @@ def wheel_matrix(angles: Sequence[float], betas: Sequence[float],
 
 
 def wheel_matrix_pinv(matrix: np.ndarray) -> np.ndarray:
-    """Return M⁺ = (MᵀM)⁻¹Mᵀ, the least-squares inverse of M (eqs. 3-5).
+    """
+    Return M⁺ = (MᵀM)⁻¹Mᵀ, the least-squares inverse of M (eqs. 3-5).
 
     Requires rank(M) = 3. Shape (3, n); ``v_r = M⁺ @ (r * omega_w)``.
     """
@@ -53,7 +56,8 @@ def wheel_matrix_pinv(matrix: np.ndarray) -> np.ndarray:
 
 
 def null_space_projector(matrix: np.ndarray) -> np.ndarray:
-    """Return P = I - M M⁺, the projector onto wheel speeds the no-slip constraint forbids.
+    """
+    Return P = I - M M⁺, the projector onto wheel speeds the no-slip constraint forbids.
 
     MODEL_NOTES P2: with n > 3 wheels, wheel-speed vectors in null(Mᵀ) move no body twist; a
     robot whose wheels turn that way has wheels fighting and slipping. ``P @ omega_w`` is the

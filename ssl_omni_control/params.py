@@ -1,4 +1,5 @@
-"""Typed, validated parameters of the robot, its motors and wheels: the one loader.
+"""
+Typed, validated parameters of the robot, its motors and wheels: the one loader.
 
 Every node and every command-line tool reads its configuration through this module, so a
 parameter has one name, one unit, one default and one rule everywhere. The file format is a
@@ -219,7 +220,7 @@ class RobotParams:
 
     @property
     def wheel_count(self) -> int:
-        """Number of wheels n."""
+        """Return the number of wheels n."""
         return len(self.wheel_angles)
 
 
@@ -378,7 +379,8 @@ def resolve_values(flat: Mapping[str, Any],
 
 
 def params_from_flat(flat: Mapping[str, Any]) -> OmniParams:
-    """Validate a flat ``{'robot.mass': 2.5, ...}`` mapping into :class:`OmniParams`.
+    """
+    Validate a flat ``{'robot.mass': 2.5, ...}`` mapping into :class:`OmniParams`.
 
     Raises
     ------
@@ -485,7 +487,8 @@ def flatten(tree: Mapping[str, Any], prefix: str = '') -> Dict[str, Any]:
 
 
 def read_params_file(path: str, node_name: str = '') -> Dict[str, Any]:
-    """Read a ROS 2 params file into a flat mapping of dotted names.
+    """
+    Read a ROS 2 params file into a flat mapping of dotted names.
 
     The ``/**`` block applies to every node; a block named ``node_name`` (with or without a
     leading slash) is merged over it, as ``--params-file`` does for that node.
