@@ -4,6 +4,7 @@ The ``ssl_omni`` command line: thin over the model, control and simulation modul
 Subcommands:
 
 - ``ssl_omni model --config FILE [--json] [--rate HZ]``: the robot's matrices.
+- ``ssl_omni gains --config FILE [--mode lqr|siso] [--json]``: the designed gains.
 
 Every invalid input ends with exit code 2 and one line on stderr, before any work starts.
 """
@@ -16,9 +17,10 @@ from typing import Dict, Optional, Sequence
 
 import numpy as np
 
+from ssl_omni_control.controller import design_loop
 from ssl_omni_control.coupling import coupling_figures
 from ssl_omni_control.dynamics import OmniModel
-from ssl_omni_control.params import ConfigError, load_params
+from ssl_omni_control.params import ConfigError, load_params, params_from_flat, read_params_file
 
 EXIT_USAGE = 2
 
@@ -139,6 +141,69 @@ def _command_model(arguments: argparse.Namespace) -> int:
     return 0
 
 
+def _matrix_text(value) -> str:
+    return np.array2string(np.asarray(value), precision=6, max_line_width=99,
+                           formatter={'float_kind': '{: .6e}'.format})
+
+
+def _print_poles(title: str, poles: Dict[str, list]) -> None:
+    print(title)
+    for real, imag, magnitude, frequency in zip(poles['discrete_real'], poles['discrete_imag'],
+                                                poles['magnitude'],
+                                                poles['natural_frequency_hz']):
+        print(f'  z = {real: .6f} {imag:+.6f}j   |z| = {magnitude:.6f}   '
+              f'{frequency:8.2f} Hz')
+
+
+def _print_gains(gains, params) -> None:
+    details = gains.details
+    rate = params.controller.rate_hz
+    if gains.mode == 'siso':
+        print(f"SISO PI per wheel ({details['source']}, inertia: {details['inertia']}, "
+              f"{details['bandwidth_hz']:g} Hz, damping {details['damping']:g}) at {rate:g} Hz")
+        print('  law: j = j_ff + Kp e + Ki z,  e = omega_ref - omega [rad/s],  '
+              'z += T e [rad]')
+        for wheel, (kp, ki, inertia) in enumerate(zip(details['kp'], details['ki'],
+                                                       details['design_inertia']), start=1):
+            print(f'  wheel {wheel}: Kp = {kp:.6g} A*s/rad   Ki = {ki:.6g} A/rad   '
+                  f'(designed for {inertia:.4e} kg*m^2)')
+        real, imag = details['design_poles_continuous'][0]
+        print(f'  design poles of each wheel alone: s = {real:.2f} +/- {abs(imag):.2f}j rad/s')
+        _print_poles('Closed-loop poles of these loops on the coupled model (21):',
+                     details['closed_loop_poles_coupled'])
+        return
+    print(f'Discrete LQR with integral action at {rate:g} Hz; {details["sign_convention"]}')
+    print('K_speed [A*s/rad]'), print(_matrix_text(details['K_speed']))
+    print('K_integral [A/rad]'), print(_matrix_text(details['K_integral']))
+    count = len(details['K_speed'])
+    print('Design model A_aug (states: ' + ', '.join(details['states']) + ')')
+    print(_matrix_text(details['A']))
+    print('B_aug [rad/s per A; 0]')
+    print(_matrix_text(np.array(details['B'])[:count]))
+    print(f"Q = diag({params.controller.lqr.q_speed:g} x {count}, "
+          f"{params.controller.lqr.q_integral:g} x {count}),  "
+          f'R = {params.controller.lqr.r_current:g} I')
+    _print_poles('Closed-loop poles:', details['closed_loop_poles'])
+
+
+def _command_gains(arguments: argparse.Namespace) -> int:
+    flat = read_params_file(arguments.config)
+    if arguments.mode:
+        flat['controller.mode'] = arguments.mode
+    try:
+        params = params_from_flat(flat)
+    except ConfigError as error:
+        raise error.with_source(arguments.config) from None
+    gains = design_loop(params, OmniModel(params))
+    if arguments.json:
+        json.dump({'mode': gains.mode, 'rate_hz': params.controller.rate_hz,
+                   gains.mode: gains.details}, sys.stdout)
+        sys.stdout.write('\n')
+    else:
+        _print_gains(gains, params)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Return the parser of ``ssl_omni`` and its subcommands."""
     parser = _Parser(prog='ssl_omni', description=__doc__.strip().splitlines()[0])
@@ -152,6 +217,12 @@ def build_parser() -> argparse.ArgumentParser:
     model.add_argument('--bandwidth', type=_positive_float, default=20.0, metavar='HZ',
                        help='upper frequency of the coupling figures (default 20 Hz)')
     model.set_defaults(handler=_command_model)
+    gains = commands.add_parser('gains', help='print the designed wheel-speed loop gains')
+    gains.add_argument('--config', required=True, metavar='FILE', help='ROS 2 params file')
+    gains.add_argument('--mode', choices=('lqr', 'siso'),
+                       help='design to print (default: controller.mode of the file)')
+    gains.add_argument('--json', action='store_true', help='print one JSON object')
+    gains.set_defaults(handler=_command_gains)
     return parser
 
 
@@ -161,7 +232,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     try:
         arguments = parser.parse_args(argv)
         return arguments.handler(arguments)
-    except (UsageError, ConfigError) as error:
+    except (UsageError, ConfigError, ValueError) as error:
         print(f'ssl_omni: error: {error}', file=sys.stderr)
         return EXIT_USAGE
     except BrokenPipeError:

@@ -1,0 +1,295 @@
+"""
+The controller core: designs against independent oracles, limits, timeouts, bad input.
+
+Closed-loop runs with the plant core are in test_closed_loop.py.
+"""
+
+import math
+
+import control
+from model_fixtures import default_flat
+import numpy as np
+from numpy.testing import assert_allclose
+import pytest
+from scipy.linalg import expm
+
+from ssl_omni_control.controller import design_loop, OmniController, prepare_setup
+from ssl_omni_control.dynamics import OmniModel
+from ssl_omni_control.params import params_from_flat
+from ssl_omni_control.reference import limit_velocity, ReferenceLimits, ReferenceShaper
+
+LAYOUTS = {
+    'report': {},
+    'asymmetric': {'robot.wheel_angles_deg': [60.0, 135.0, 225.0, 300.0]},
+    'three_wheel': {'robot.wheel_angles_deg': [0.0, 120.0, 240.0],
+                    'robot.wheel_betas_deg': [0.0, 0.0, 0.0]},
+}
+PERIOD = 1e-3
+
+
+def make(**overrides):
+    """Return (params, model) of the defaults with dotted-name overrides."""
+    params = params_from_flat(default_flat(**overrides))
+    return params, OmniModel(params)
+
+
+@pytest.mark.parametrize('layout', sorted(LAYOUTS))
+def test_lqr_gain_against_python_control(layout):
+    """K equals python-control's dlqr on a design model rebuilt here from eq. (21)."""
+    params, model = make(**LAYOUTS[layout])
+    gains = design_loop(params, model)
+    count = model.wheel_count
+    a = -np.linalg.solve(model.H_j, model.C_j)
+    b = model.k_j * np.linalg.inv(model.H_j)
+    block = expm(np.block([[a, b], [np.zeros((count, 2 * count))]]) * PERIOD)
+    a_aug = np.block([[block[:count, :count], np.zeros((count, count))],
+                      [-PERIOD * np.eye(count), np.eye(count)]])
+    b_aug = np.vstack((block[:count, count:], np.zeros((count, count))))
+    lqr = params.controller.lqr
+    q = np.diag([lqr.q_speed] * count + [lqr.q_integral] * count)
+    r = lqr.r_current * np.eye(count)
+    oracle, _, poles = control.dlqr(a_aug, b_aug, q, r)
+    assert_allclose(np.hstack((gains.proportional, -gains.integral)), oracle, rtol=1e-7,
+                    atol=1e-9)
+    assert_allclose(gains.details['K'], oracle, rtol=1e-7, atol=1e-9)
+    assert_allclose(gains.details['A'], a_aug, rtol=1e-10, atol=1e-14)
+    assert np.all(np.abs(poles) < 1.0)
+    assert_allclose(sorted(gains.details['closed_loop_poles']['magnitude']),
+                    sorted(np.abs(poles)), rtol=1e-8)
+
+
+@pytest.mark.parametrize('mode', ['lqr', 'siso'])
+@pytest.mark.parametrize('layout', sorted(LAYOUTS))
+def test_closed_loop_poles_inside_unit_circle(mode, layout):
+    """Both designs are stable on the coupled discrete model."""
+    params, model = make(**LAYOUTS[layout], **{'controller.mode': mode})
+    details = design_loop(params, model).details
+    poles = details['closed_loop_poles' if mode == 'lqr' else 'closed_loop_poles_coupled']
+    assert max(poles['magnitude']) < 1.0
+
+
+@pytest.mark.parametrize('inertia', ['corrected', 'motor_only'])
+@pytest.mark.parametrize('layout', sorted(LAYOUTS))
+def test_siso_gains_place_the_design_poles(inertia, layout):
+    """The PI gains put the roots of I s² + (B + k Kp) s + k Ki at the design poles."""
+    params, model = make(**LAYOUTS[layout], **{'controller.mode': 'siso',
+                                               'controller.siso.inertia': inertia,
+                                               'controller.siso.bandwidth_hz': 12.0,
+                                               'controller.siso.damping': 0.7})
+    gains = design_loop(params, model)
+    natural = 2 * math.pi * 12.0
+    expected = np.sort_complex(np.roots([1.0, 2 * 0.7 * natural, natural ** 2]))
+    diagonal = np.diag(model.H_j) if inertia == 'corrected' else [model.J_eq] * model.wheel_count
+    for wheel, design_inertia in enumerate(diagonal):
+        kp = gains.proportional[wheel, wheel]
+        ki = gains.integral[wheel, wheel]
+        roots = np.roots([design_inertia, model.B_eq + model.k_j * kp, model.k_j * ki])
+        assert_allclose(np.sort_complex(roots), expected, rtol=1e-9)
+    assert np.count_nonzero(gains.proportional - np.diag(np.diag(gains.proportional))) == 0
+
+
+def test_siso_hand_set_gains_override():
+    """Hand-set Kp and Ki replace the design."""
+    params, model = make(**{'controller.mode': 'siso', 'controller.siso.kp': [0.5],
+                            'controller.siso.ki': [10, 11, 12, 13]})
+    gains = design_loop(params, model)
+    assert_allclose(np.diag(gains.proportional), [0.5] * 4)
+    assert_allclose(np.diag(gains.integral), [10, 11, 12, 13])
+    assert gains.details['source'] == 'hand-set'
+
+
+def test_motor_only_ignores_the_robot():
+    """``motor_only`` designs every wheel for J_eq; ``corrected`` for I'_d (eq. 22)."""
+    params, model = make(**{'controller.mode': 'siso', 'controller.siso.inertia': 'motor_only'})
+    assert_allclose(design_loop(params, model).details['design_inertia'], [model.J_eq] * 4)
+
+
+def _limits(model, **changes):
+    values = dict(max_linear_velocity=2.0, max_angular_velocity=6.0,
+                  max_linear_acceleration=4.0, max_angular_acceleration=30.0,
+                  max_wheel_speed=1e6)
+    values.update(changes)
+    return ReferenceLimits(**values)
+
+
+def test_linear_velocity_limit_keeps_direction():
+    """|[v, v_n]| is clamped by scaling, so the direction of travel is kept."""
+    _, model = make()
+    limited = limit_velocity(np.array([3.0, 4.0, 10.0]), _limits(model), model)
+    assert_allclose(limited, [1.2, 1.6, 6.0], rtol=1e-12)
+
+
+def test_wheel_speed_limit_scales_the_whole_twist():
+    """A twist too fast for the wheels is scaled whole: no wheel beyond the limit."""
+    _, model = make()
+    twist = np.array([1.5, 0.5, 5.0])
+    limit = 50.0
+    limited = limit_velocity(twist, _limits(model, max_wheel_speed=limit), model)
+    fastest = np.max(np.abs(model.M @ twist)) / 0.028
+    assert_allclose(limited, twist * limit / fastest, rtol=1e-12)
+    assert np.max(np.abs(model.wheel_speeds(limited))) == pytest.approx(limit, rel=1e-12)
+
+
+def test_supply_wheel_speed_limit_from_eq_25():
+    """The default wheel-speed limit is the margin times k_v V / (C_v)_ii of eq. (25)."""
+    params, model = make()
+    limits = ReferenceLimits.from_params(params.controller, model)
+    motor = params.motor
+    back_emf = motor.gear_ratio ** 2 * motor.gear_efficiency * motor.torque_constant ** 2 / 0.942
+    top = model.k_v * 24.0 / (model.B_eq + back_emf)
+    assert limits.max_wheel_speed == pytest.approx(0.9 * top, rel=1e-12)
+
+
+def test_acceleration_limit_ramps():
+    """The reference ramps at the linear (by magnitude) and angular acceleration limits."""
+    _, model = make()
+    shaper = ReferenceShaper(model, _limits(model))
+    command = np.array([0.6, 0.8, 6.0])
+    for _ in range(100):
+        sample = shaper.step(command, PERIOD)
+    assert_allclose(sample.twist, [4.0 * 0.1 * 0.6, 4.0 * 0.1 * 0.8, 30.0 * 0.1], rtol=1e-9)
+    assert_allclose(sample.twist_rate, [2.4, 3.2, 30.0], rtol=1e-9)
+    assert_allclose(sample.wheel_speeds, model.M @ sample.twist / 0.028, rtol=1e-12)
+    for _ in range(1000):
+        sample = shaper.step(command, PERIOD)
+    assert_allclose(sample.twist, command, rtol=1e-12)
+    assert_allclose(sample.twist_rate, 0.0, atol=1e-9)
+
+
+def _controller(**overrides):
+    params, model = make(**overrides)
+    return OmniController(params, model=model), model
+
+
+def test_feedforward_is_eq_21_and_in_range_of_m():
+    """With the wheels on the reference, the current is (H_j w' + C_j w)/k_j, in range(M)."""
+    controller, model = _controller(**{'controller.mode': 'siso'})
+    controller.set_feedback(np.zeros(4), 0.0)
+    controller.set_command([1.0, 0.5, 2.0], 0.0)
+    first = controller.step(0.0)
+    ff = (model.H_j @ first.reference.wheel_accelerations
+          + model.C_j @ first.reference.wheel_speeds) / model.k_j
+    error = first.reference.wheel_speeds
+    assert_allclose(first.currents, ff + controller.setup.gains.proportional @ error,
+                    rtol=1e-12)
+    controller.set_feedback(first.reference.wheel_speeds, PERIOD)
+    second = controller.step(PERIOD)
+    ff = (model.H_j @ second.reference.wheel_accelerations
+          + model.C_j @ second.reference.wheel_speeds) / model.k_j
+    error = second.reference.wheel_speeds - first.reference.wheel_speeds
+    integral = PERIOD * first.reference.wheel_speeds
+    expected = (ff + controller.setup.gains.proportional @ error
+                + controller.setup.gains.integral @ integral)
+    assert_allclose(second.currents, expected, rtol=1e-12)
+    assert_allclose(model.null_projector @ ff, 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize('mode', ['lqr', 'siso'])
+def test_saturation_scales_and_freezes_the_integrator(mode):
+    """Currents beyond max_current are scaled as a vector; the integrator does not wind up."""
+    controller, model = _controller(**{'controller.mode': mode})
+    controller.set_feedback(np.zeros(4), 0.0)
+    controller.step(0.0)
+    controller.set_feedback(np.array([-200.0, 0.0, 0.0, 0.0]), PERIOD)
+    unsaturated_integral = controller._integral.copy()
+    output = controller.step(PERIOD)
+    assert output.saturated
+    assert np.max(np.abs(output.currents)) == pytest.approx(5.0, rel=1e-12)
+    gains = controller.setup.gains
+    raw = gains.proportional @ np.array([200.0, 0, 0, 0]) + gains.integral @ unsaturated_integral
+    assert_allclose(output.currents, raw * 5.0 / np.max(np.abs(raw)), rtol=1e-9)
+    assert_allclose(controller._integral, unsaturated_integral, atol=0)
+    assert controller.saturated_steps == 1
+
+
+def test_command_timeout_decelerates_to_zero():
+    """A cmd_vel older than the timeout brings the reference to zero at the limits."""
+    controller, model = _controller(**{'controller.cmd_vel_timeout': 0.2})
+    controller.set_command([1.0, 0.0, 0.0], 0.0)
+    peak = None
+    for step in range(451):
+        time = step * PERIOD
+        controller.set_feedback(np.zeros(4), time)
+        output = controller.step(time)
+        if step == 200:
+            peak = output.reference.twist[0]
+            assert output.command_fresh
+        if step == 300:
+            # The reference rises in steps 0..200 (201 of them), then falls for 100.
+            assert output.reference.twist[0] == pytest.approx(4.0 * (0.201 - 0.1), abs=1e-9)
+            assert output.reference.twist_rate[0] == pytest.approx(-4.0, rel=1e-9)
+    assert peak == pytest.approx(4.0 * 0.201, abs=1e-9)
+    assert output.command_fresh is False
+    assert controller.command_timeouts == 1
+    assert output.reference.twist[0] == pytest.approx(0.0, abs=1e-12)
+    assert output.reference.twist_rate[0] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_command_timeout_zero_disables():
+    """``cmd_vel_timeout: 0`` keeps the last command forever."""
+    controller, _ = _controller(**{'controller.cmd_vel_timeout': 0.0})
+    controller.set_command([0.5, 0.0, 0.0], 0.0)
+    controller.set_feedback(np.zeros(4), 100.0)
+    assert controller.step(100.0).command_fresh
+
+
+def test_feedback_timeout_zero_current_then_bumpless_restart():
+    """Stale wheel_states mean zero current; on return the reference starts at the robot."""
+    controller, model = _controller()
+    controller.set_command([1.0, 0.0, 0.0], 0.0)
+    controller.set_feedback(np.zeros(4), 0.0)
+    assert np.any(controller.step(0.0).currents != 0.0)
+    output = controller.step(0.051)
+    assert not output.feedback_ok
+    assert_allclose(output.currents, 0.0, atol=0)
+    assert controller.feedback_timeouts == 1
+    moving = model.wheel_speeds([0.3, 0.1, 0.0])
+    controller.set_command([0.3, 0.1, 0.0], 0.2)
+    controller.set_feedback(moving, 0.2)
+    output = controller.step(0.2)
+    assert output.feedback_ok
+    assert_allclose(output.reference.twist, [0.3, 0.1, 0.0], atol=1e-12)
+
+
+def test_no_feedback_yet_means_zero_current():
+    """Before the first wheel_states the controller commands nothing."""
+    controller, _ = _controller()
+    controller.set_command([1.0, 0.0, 0.0], 0.0)
+    assert_allclose(controller.step(0.0).currents, 0.0, atol=0)
+
+
+@pytest.mark.parametrize('twist', [[float('nan'), 0, 0], [0, float('inf'), 0], [1.0, 2.0]])
+def test_bad_command_rejected_state_kept(twist):
+    """A non-finite or short twist raises and the last good command stays."""
+    controller, _ = _controller()
+    controller.set_command([0.5, 0.0, 0.0], 0.0)
+    with pytest.raises(ValueError, match='twist must'):
+        controller.set_command(twist, 0.001)
+    assert_allclose(controller._command, [0.5, 0.0, 0.0])
+    assert controller._command_time == 0.0
+
+
+@pytest.mark.parametrize('speeds', [[0.0] * 3, [0.0, 0.0, float('nan'), 0.0]])
+def test_bad_feedback_rejected(speeds):
+    """Wheel speeds of the wrong length or non-finite raise; the last good ones stay."""
+    controller, _ = _controller()
+    controller.set_feedback([1.0, 2.0, 3.0, 4.0], 0.0)
+    with pytest.raises(ValueError, match='wheel speeds must'):
+        controller.set_feedback(speeds, 0.001)
+    assert_allclose(controller._feedback, [1.0, 2.0, 3.0, 4.0])
+
+
+def test_apply_swaps_gains_and_rejects_structure_changes():
+    """A retune swaps gains and limits whole; the rate and the robot are read-only."""
+    controller, model = _controller()
+    new_params = params_from_flat(default_flat(**{'controller.mode': 'siso',
+                                                  'controller.max_linear_velocity': 1.0}))
+    setup = prepare_setup(new_params, model)
+    controller.apply(setup)
+    assert controller.setup.gains.mode == 'siso'
+    assert controller._shaper.limits.max_linear_velocity == 1.0
+    with pytest.raises(ValueError, match='rate_hz is read-only'):
+        controller.apply(prepare_setup(params_from_flat(
+            default_flat(**{'controller.rate_hz': 500.0})), model))
+    with pytest.raises(ValueError, match='read-only'):
+        prepare_setup(params_from_flat(default_flat(**{'robot.mass': 3.0})), model)
