@@ -24,6 +24,7 @@ setup(
     entry_points={
         'console_scripts': [
             'ssl_omni = ssl_omni_control.cli:main',
+            'omni_controller = ssl_omni_control.controller_node:main',
         ],
     },
 )

@@ -163,8 +163,8 @@ def _print_gains(gains, params) -> None:
               f"{details['bandwidth_hz']:g} Hz, damping {details['damping']:g}) at {rate:g} Hz")
         print('  law: j = j_ff + Kp e + Ki z,  e = omega_ref - omega [rad/s],  '
               'z += T e [rad]')
-        for wheel, (kp, ki, inertia) in enumerate(zip(details['kp'], details['ki'],
-                                                       details['design_inertia']), start=1):
+        rows = zip(details['kp'], details['ki'], details['design_inertia'])
+        for wheel, (kp, ki, inertia) in enumerate(rows, start=1):
             print(f'  wheel {wheel}: Kp = {kp:.6g} A*s/rad   Ki = {ki:.6g} A/rad   '
                   f'(designed for {inertia:.4e} kg*m^2)')
         real, imag = details['design_poles_continuous'][0]
@@ -180,9 +180,9 @@ def _print_gains(gains, params) -> None:
     print(_matrix_text(details['A']))
     print('B_aug [rad/s per A; 0]')
     print(_matrix_text(np.array(details['B'])[:count]))
-    print(f"Q = diag({params.controller.lqr.q_speed:g} x {count}, "
-          f"{params.controller.lqr.q_integral:g} x {count}),  "
-          f'R = {params.controller.lqr.r_current:g} I')
+    lqr = params.controller.lqr
+    print(f'Q = diag({lqr.q_speed:g} x {count}, {lqr.q_integral:g} x {count}),  '
+          f'R = {lqr.r_current:g} I')
     _print_poles('Closed-loop poles:', details['closed_loop_poles'])
 
 

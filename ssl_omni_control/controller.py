@@ -128,6 +128,10 @@ class OmniController:
         """Return the control period [s]."""
         return self._setup.gains.period
 
+    def feedback_age(self, time: float) -> float:
+        """Return how old the last wheel feedback is at ``time`` [s] (inf if none yet)."""
+        return time - self._feedback_time
+
     def apply(self, setup: ControllerSetup) -> None:
         """Swap in a setup made by :func:`prepare_setup`, whole; the reference stays."""
         if setup.gains.period != self._setup.gains.period:

@@ -122,3 +122,49 @@ def test_bad_config_one_line_exit_2(tmp_path, old, new, message):
     assert len(lines) == 1, result.stderr
     assert message in lines[0]
     assert 'Traceback' not in result.stderr
+
+
+def test_gains_json_lqr_checks_against_an_independent_riccati_solution():
+    """The exported A, B, Q, R give back K through scipy's DARE solved here."""
+    from scipy.linalg import solve_discrete_are
+    result = run_cli('gains', '--config', REPORT_CONFIG, '--mode', 'lqr', '--json')
+    assert result.returncode == 0, result.stderr
+    design = json.loads(result.stdout)['lqr']
+    a, b, q, r = (np.array(design[key]) for key in ('A', 'B', 'Q', 'R'))
+    riccati = solve_discrete_are(a, b, q, r)
+    gain = np.linalg.solve(r + b.T @ riccati @ b, b.T @ riccati @ a)
+    assert_allclose(design['K'], gain, rtol=1e-8, atol=1e-10)
+    assert design['states'][:2] == ['speed_error_1', 'speed_error_2']
+    assert len(design['states']) == 8
+    assert max(design['closed_loop_poles']['magnitude']) < 1.0
+
+
+def test_gains_json_siso_closed_form():
+    """SISO Kp and Ki per wheel are the closed-form pole placement on I'_d (eq. 22)."""
+    result = run_cli('gains', '--config', REPORT_CONFIG, '--mode', 'siso', '--json')
+    assert result.returncode == 0, result.stderr
+    design = json.loads(result.stdout)['siso']
+    model = json.loads(run_cli('model', '--config', REPORT_CONFIG, '--json').stdout)
+    natural = 2 * math.pi * 15.0
+    inertia = np.array(model['I_d_prime'])
+    assert_allclose(design['kp'], (2 * natural * inertia - model['B_eq']) / model['k_j'],
+                    rtol=1e-12)
+    assert_allclose(design['ki'], natural ** 2 * inertia / model['k_j'], rtol=1e-12)
+
+
+def test_gains_text_for_firmware():
+    """The text output lists K's two parts, the design model and the poles."""
+    result = run_cli('gains', '--config', ASYMMETRIC_CONFIG)
+    assert result.returncode == 0, result.stderr
+    for text in ('K_speed [A*s/rad]', 'K_integral [A/rad]', 'Design model A_aug',
+                 'Closed-loop poles:'):
+        assert text in result.stdout
+    result = run_cli('gains', '--config', ASYMMETRIC_CONFIG, '--mode', 'siso')
+    assert 'wheel 4: Kp = ' in result.stdout
+
+
+def test_gains_bad_mode_exit_2():
+    """An unknown mode is a usage error."""
+    result = run_cli('gains', '--config', REPORT_CONFIG, '--mode', 'pid')
+    assert result.returncode == 2
+    assert "invalid choice: 'pid'" in result.stderr

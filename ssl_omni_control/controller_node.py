@@ -1,0 +1,171 @@
+"""
+The ``omni_controller`` node: cmd_vel and wheel_states in, wheel current commands out.
+
+A thin shell over :class:`~ssl_omni_control.controller.OmniController`: it converts messages,
+keeps the time, publishes and reports. Topics (relative names, so they follow a namespace):
+
+- subscribes ``cmd_vel`` (geometry_msgs/Twist, or TwistStamped with
+  ``controller.use_stamped_cmd_vel``) and ``wheel_states`` (sensor_msgs/JointState, names
+  ``wheel_1``..``wheel_n``, velocity in rad/s);
+- publishes ``wheel_current_commands`` (std_msgs/Float64MultiArray, amperes, wheel order) at
+  ``controller.rate_hz`` and ``diagnostics`` (diagnostic_msgs/DiagnosticArray) at 1 Hz.
+"""
+
+import threading
+from typing import Optional
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Twist, TwistStamped
+from msg_adapters import (array_to_float64_multi_array, joint_state_to_arrays, MessageError,
+                          twist_stamped_to_array, twist_to_array, wheel_joint_names)
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data, QoSProfile
+from sensor_msgs.msg import JointState
+from ssl_omni_control.controller import OmniController, prepare_setup
+from ssl_omni_control.dynamics import OmniModel
+from ssl_omni_control.params import OmniParams
+from ssl_omni_control.ros_params import NodeParameters, run_node
+from std_msgs.msg import Float64MultiArray
+
+#: Commands must be fresh: only the newest one matters, so keep one.
+COMMAND_QOS = QoSProfile(depth=1)
+DIAGNOSTICS_PERIOD = 1.0
+WARN_THROTTLE = 1.0
+
+
+class OmniControllerNode(Node):
+    """Twist to wheel currents through M, with an LQR or SISO inertia-corrected loop."""
+
+    def __init__(self, **kwargs):
+        super().__init__('omni_controller', **kwargs)
+        self._config = NodeParameters(self, on_change=self._prepare_retune)
+        params = self._config.params
+        self._model = OmniModel(params)
+        self._controller = OmniController(params, model=self._model)
+        self._pending_setup = None
+        self._names = wheel_joint_names(self._model.wheel_count)
+        self._last_rejection = ''
+        self._window_steps = 0
+        self._window_saturated = 0
+        self._window_start = self._now()
+        self._lock = threading.Lock()
+
+        # The control loop and its inputs share one group: they never run concurrently, while
+        # parameter changes (default group) are designed beside them.
+        control = MutuallyExclusiveCallbackGroup()
+        if params.controller.use_stamped_cmd_vel:
+            self.create_subscription(TwistStamped, 'cmd_vel', self._on_twist_stamped,
+                                     COMMAND_QOS, callback_group=control)
+        else:
+            self.create_subscription(Twist, 'cmd_vel', self._on_twist, COMMAND_QOS,
+                                     callback_group=control)
+        # Wheel states stream at the plant's rate; a lost sample is replaced by the next one.
+        self.create_subscription(JointState, 'wheel_states', self._on_wheel_states,
+                                 qos_profile_sensor_data, callback_group=control)
+        self._currents_publisher = self.create_publisher(Float64MultiArray,
+                                                         'wheel_current_commands', COMMAND_QOS)
+        self._diagnostics_publisher = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+        self.create_timer(1.0 / params.controller.rate_hz, self._on_control_timer,
+                          callback_group=control)
+        self.create_timer(DIAGNOSTICS_PERIOD, self._on_diagnostics_timer)
+        self.get_logger().info(
+            f'{params.controller.mode} control of {self._model.wheel_count} wheels at '
+            f'{params.controller.rate_hz:g} Hz')
+
+    @property
+    def controller(self) -> OmniController:
+        """Return the controller core (for tests and tools in the same process)."""
+        return self._controller
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _reject(self, text: str) -> None:
+        self._last_rejection = text
+        self.get_logger().warning(text, throttle_duration_sec=WARN_THROTTLE)
+
+    def _prepare_retune(self, params: OmniParams) -> None:
+        # Runs in the parameter service's thread: design first, hand over whole.
+        setup = prepare_setup(params, self._model)
+        with self._lock:
+            self._pending_setup = setup
+
+    def _on_twist(self, msg: Twist) -> None:
+        self._take_twist(msg, twist_to_array)
+
+    def _on_twist_stamped(self, msg: TwistStamped) -> None:
+        self._take_twist(msg, twist_stamped_to_array)
+
+    def _take_twist(self, msg, convert) -> None:
+        try:
+            self._controller.set_command(convert(msg), self._now())
+        except (MessageError, ValueError) as error:
+            self._reject(f'cmd_vel dropped: {error}')
+
+    def _on_wheel_states(self, msg: JointState) -> None:
+        try:
+            _, velocities, _ = joint_state_to_arrays(msg, self._names)
+            self._controller.set_feedback(velocities, self._now())
+        except (MessageError, ValueError) as error:
+            self._reject(f'wheel_states dropped: {error}')
+
+    def _on_control_timer(self) -> None:
+        with self._lock:
+            setup, self._pending_setup = self._pending_setup, None
+        if setup is not None:
+            self._controller.apply(setup)
+        output = self._controller.step(self._now())
+        self._currents_publisher.publish(array_to_float64_multi_array(output.currents))
+        self._window_steps += 1
+        self._window_saturated += int(output.saturated)
+
+    def _on_diagnostics_timer(self) -> None:
+        now = self._now()
+        elapsed = now - self._window_start
+        with self._lock:
+            steps, saturated = self._window_steps, self._window_saturated
+            self._window_steps = self._window_saturated = 0
+        self._window_start = now
+        self._diagnostics_publisher.publish(self.diagnostics(steps, saturated, elapsed, now))
+
+    def diagnostics(self, steps: int, saturated: int, elapsed: float,
+                    now: Optional[float] = None) -> DiagnosticArray:
+        """Return the diagnostics of a window of ``steps`` control steps over ``elapsed`` s."""
+        controller = self._controller
+        params = controller.params.controller
+        feedback_ok = now is not None and controller.feedback_age(now) <= params.feedback_timeout
+        status = DiagnosticStatus(name='omni_controller: wheel speed control',
+                                  hardware_id='ssl_omni_control')
+        if not feedback_ok:
+            status.level = DiagnosticStatus.ERROR
+            status.message = 'no wheel_states feedback: commanding zero current'
+        elif saturated:
+            status.level = DiagnosticStatus.WARN
+            status.message = 'current limit reached'
+        else:
+            status.level = DiagnosticStatus.OK
+            status.message = 'tracking'
+        rate = steps / elapsed if elapsed > 0.0 else 0.0
+        values = {
+            'mode': controller.setup.gains.mode,
+            'requested_rate_hz': f'{params.rate_hz:g}',
+            'achieved_rate_hz': f'{rate:.1f}',
+            'saturated_fraction': f'{saturated / steps:.4f}' if steps else '0',
+            'cmd_vel_timeouts': str(controller.command_timeouts),
+            'feedback_timeouts': str(controller.feedback_timeouts),
+            'last_rejection': self._last_rejection,
+        }
+        status.values = [KeyValue(key=key, value=value) for key, value in values.items()]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        return array
+
+
+def main(args=None) -> int:
+    """Run ``omni_controller``; exit code 2 on an invalid configuration."""
+    return run_node(OmniControllerNode, 'omni_controller', args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

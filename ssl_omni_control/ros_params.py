@@ -1,0 +1,176 @@
+"""
+ROS 2 parameters from the one schema of :mod:`ssl_omni_control.params`, for the nodes.
+
+:class:`NodeParameters` declares every parameter of the schema on a node, typed and described
+(read-only for structure such as the wheel layout), validates them all at once through
+:func:`~ssl_omni_control.params.params_from_flat`, and validates every later change the same
+way: a change that breaks a rule is rejected with the rule as the reason and the old value
+stays. Integers are accepted where a double is meant, from a params file and at run time.
+"""
+
+import sys
+from typing import Any, Callable, Dict, Iterable, List, Optional
+
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+import rclpy
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from ssl_omni_control.params import (BOOL, check_names, ConfigError, DOUBLE, DOUBLE_ARRAY,
+                                     INTEGER, OmniParams, PARAMETER_SPECS, params_from_flat,
+                                     ParamSpec, STRING)
+
+EXIT_CONFIG = 2
+
+_ROS_TYPES = {
+    DOUBLE: ParameterType.PARAMETER_DOUBLE,
+    DOUBLE_ARRAY: ParameterType.PARAMETER_DOUBLE_ARRAY,
+    STRING: ParameterType.PARAMETER_STRING,
+    BOOL: ParameterType.PARAMETER_BOOL,
+    INTEGER: ParameterType.PARAMETER_INTEGER,
+}
+_PARAMETER_TYPES = {
+    DOUBLE: Parameter.Type.DOUBLE,
+    DOUBLE_ARRAY: Parameter.Type.DOUBLE_ARRAY,
+    STRING: Parameter.Type.STRING,
+    BOOL: Parameter.Type.BOOL,
+    INTEGER: Parameter.Type.INTEGER,
+}
+
+
+def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    unit = f' [{spec.unit}]' if spec.unit else ''
+    constraints = spec.rule.text if spec.kind in (DOUBLE, DOUBLE_ARRAY, INTEGER) else ''
+    if spec.choices:
+        constraints = 'one of ' + ', '.join(spec.choices)
+    return ParameterDescriptor(name=spec.name, type=_ROS_TYPES[spec.kind],
+                               description=spec.description + unit,
+                               additional_constraints=constraints, read_only=spec.read_only)
+
+
+def _as_declared_type(spec: ParamSpec, parameter: Parameter) -> Parameter:
+    """Return ``parameter`` as the spec's type where the value allows it (2 -> 2.0)."""
+    kind, value = parameter.type_, parameter.value
+    if spec.kind == DOUBLE and kind == Parameter.Type.INTEGER:
+        return Parameter(parameter.name, Parameter.Type.DOUBLE, float(value))
+    if spec.kind == DOUBLE_ARRAY and kind == Parameter.Type.INTEGER_ARRAY:
+        return Parameter(parameter.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in value])
+    if spec.kind == DOUBLE_ARRAY and kind == Parameter.Type.NOT_SET:
+        # An empty YAML list has no element type; it is the empty double array.
+        return Parameter(parameter.name, Parameter.Type.DOUBLE_ARRAY, [])
+    return parameter
+
+
+def _plain(value: Any) -> Any:
+    """Return a ROS parameter value as a plain Python value (arrays to lists)."""
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    return list(value)
+
+
+class NodeParameters:
+    """
+    The schema's parameters on one node: declared, validated, and kept valid at run time.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The node to declare on.
+    on_change : callable, optional
+        Called with the new :class:`OmniParams` before a run-time change is accepted; raising
+        ``ValueError`` rejects the change with the exception's text as the reason. It runs in
+        the parameter service's callback, so work done there stays off the control path when
+        the node uses a multi-threaded executor.
+
+    Raises
+    ------
+    ConfigError
+        At construction, for the first invalid or unknown parameter.
+
+    """
+
+    def __init__(self, node: Node, *,
+                 on_change: Optional[Callable[[OmniParams], None]] = None,
+                 specs: Iterable[ParamSpec] = PARAMETER_SPECS):
+        self._node = node
+        self._specs = {spec.name: spec for spec in specs}
+        self._on_change = on_change
+        self._coerce_overrides()
+        self._flat: Dict[str, Any] = {}
+        for spec in self._specs.values():
+            if spec.required or spec.default == []:
+                declared = node.declare_parameter(spec.name, _PARAMETER_TYPES[spec.kind],
+                                                  _descriptor(spec))
+            else:
+                declared = node.declare_parameter(spec.name, spec.default, _descriptor(spec))
+            self._flat[spec.name] = _plain(declared.value)
+        self.params = params_from_flat(self._flat)
+        node.add_pre_set_parameters_callback(self._coerce_changes)
+        node.add_on_set_parameters_callback(self._validate_changes)
+
+    def _coerce_overrides(self) -> None:
+        # rclpy compares the type of a params-file value with the declared type before any
+        # callback runs, so `mass: 2` would be refused as an integer. The overrides are only
+        # reachable through this attribute; convert ours in place before declaring.
+        overrides = getattr(self._node, '_parameter_overrides', {})
+        check_names({name: parameter.value for name, parameter in overrides.items()},
+                    self._specs)
+        for name, parameter in overrides.items():
+            if name in self._specs:
+                overrides[name] = _as_declared_type(self._specs[name], parameter)
+
+    def _coerce_changes(self, parameters: List[Parameter]) -> List[Parameter]:
+        return [_as_declared_type(self._specs[p.name], p) if p.name in self._specs else p
+                for p in parameters]
+
+    def _validate_changes(self, parameters: List[Parameter]) -> SetParametersResult:
+        changed = dict(self._flat)
+        for parameter in parameters:
+            if parameter.name in self._specs:
+                changed[parameter.name] = _plain(parameter.value)
+        try:
+            params = params_from_flat(changed)
+            if self._on_change is not None and params != self.params:
+                self._on_change(params)
+        except ValueError as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        self._flat = changed
+        self.params = params
+        return SetParametersResult(successful=True)
+
+
+def run_node(node_factory: Callable[[], Node], name: str,
+             args: Optional[List[str]] = None) -> int:
+    """
+    Run a node the Jazzy way; a configuration error ends with one line and exit code 2.
+
+    Spins a two-thread executor so parameter changes are handled beside the timers.
+    """
+    try:
+        rclpy.init(args=args)
+    except Exception as error:  # rclpy raises its own RCLError for a bad --ros-args file
+        print(f'{name}: error: {_first_line(error)}', file=sys.stderr)
+        return EXIT_CONFIG
+    try:
+        node = node_factory()
+    except (ConfigError, ValueError) as error:
+        print(f'{name}: error: {error}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return EXIT_CONFIG
+    executor = MultiThreadedExecutor(num_threads=2)
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def _first_line(error: Exception) -> str:
+    text = str(error).strip().splitlines()
+    return text[0] if text else error.__class__.__name__

@@ -1,0 +1,191 @@
+"""The ``omni_controller`` node in-process: topics, safety, bad input and live retuning."""
+
+import os
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import Twist
+import numpy as np
+from numpy.testing import assert_allclose
+import pytest
+from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from ros_helpers import executor_with, ros_context, spin_until
+from sensor_msgs.msg import JointState
+from ssl_omni_control.controller_node import OmniControllerNode
+from ssl_omni_control.params import ConfigError
+from std_msgs.msg import Float64MultiArray
+
+pytestmark = pytest.mark.ros
+
+ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
+REPORT_CONFIG = os.path.join(ROOT, 'config', 'itandroids_ss.yaml')
+
+
+class Peer(Node):
+    """A test node that plays the plant and the operator."""
+
+    def __init__(self, **kwargs):
+        super().__init__('controller_test_peer', **kwargs)
+        self.currents = []
+        self.diagnostics = []
+        self.create_subscription(Float64MultiArray, 'wheel_current_commands',
+                                 lambda msg: self.currents.append(list(msg.data)), 10)
+        self.create_subscription(DiagnosticArray, 'diagnostics',
+                                 lambda msg: self.diagnostics.append(msg), 10)
+        self.twist = self.create_publisher(Twist, 'cmd_vel', 1)
+        self.states = self.create_publisher(JointState, 'wheel_states', qos_profile_sensor_data)
+        self.set_parameters_client = self.create_client(SetParameters,
+                                                        'omni_controller/set_parameters')
+
+    def publish_states(self, velocities, names=None):
+        """Publish wheel states with ``velocities`` [rad/s]."""
+        msg = JointState()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.name = names or [f'wheel_{i + 1}' for i in range(len(velocities))]
+        msg.position = [0.0] * len(velocities)
+        msg.velocity = [float(v) for v in velocities]
+        self.states.publish(msg)
+
+    def publish_twist(self, v, v_n, omega):
+        """Publish a cmd_vel."""
+        msg = Twist()
+        msg.linear.x, msg.linear.y, msg.angular.z = float(v), float(v_n), float(omega)
+        self.twist.publish(msg)
+
+
+def _set(executor, peer, name, value):
+    """Set one parameter through the SetParameters service; return the result."""
+    assert peer.set_parameters_client.wait_for_service(timeout_sec=5.0)
+    if isinstance(value, bool):
+        parameter_value = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value)
+    elif isinstance(value, int):
+        parameter_value = ParameterValue(type=ParameterType.PARAMETER_INTEGER,
+                                         integer_value=value)
+    elif isinstance(value, float):
+        parameter_value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
+    else:
+        parameter_value = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
+    request = SetParameters.Request(parameters=[ParameterMsg(name=name, value=parameter_value)])
+    future = peer.set_parameters_client.call_async(request)
+    assert spin_until(executor, future.done)
+    return future.result().results[0]
+
+
+@pytest.fixture
+def running():
+    """Yield (executor, controller node, peer) in a private context."""
+    with ros_context() as context:
+        node = OmniControllerNode(context=context,
+                                  cli_args=['--ros-args', '--params-file', REPORT_CONFIG])
+        peer = Peer(context=context)
+        with executor_with(context, node, peer) as executor:
+            yield executor, node, peer
+
+
+def test_currents_follow_a_twist(running):
+    """With feedback at rest and cmd_vel forward, the currents drive the forward pattern."""
+    executor, node, peer = running
+    assert spin_until(executor, lambda: len(peer.currents) > 5)
+    assert_allclose(peer.currents[-1], 0.0, atol=0)
+
+    def feed():
+        peer.publish_states([0.0] * 4)
+        peer.publish_twist(1.0, 0.0, 0.0)
+        return len(peer.currents) > 40 and np.any(np.abs(peer.currents[-1]) > 0.1)
+
+    assert spin_until(executor, feed)
+    currents = np.array(peer.currents[-1])
+    # Forward travel turns wheels 1, 2 one way and 3, 4 the other (eq. 6).
+    assert np.sign(currents).tolist() == [-1.0, -1.0, 1.0, 1.0]
+    assert np.max(np.abs(currents)) <= 5.0 + 1e-12
+
+
+def test_feedback_timeout_zero_current_and_error_diagnostic(running):
+    """Without wheel_states the controller commands zero current and reports an ERROR."""
+    executor, node, peer = running
+    peer.publish_twist(1.0, 0.0, 0.0)
+    assert spin_until(executor, lambda: len(peer.currents) > 20)
+    assert_allclose(peer.currents[-1], 0.0, atol=0)
+    status = node.diagnostics(100, 0, 0.1, node.get_clock().now().nanoseconds * 1e-9).status[0]
+    assert status.level == DiagnosticStatus.ERROR
+    values = {item.key: item.value for item in status.values}
+    assert values['mode'] == 'lqr'
+    assert values['achieved_rate_hz'] == '1000.0'
+
+
+def test_bad_messages_dropped_with_reason(running):
+    """A non-finite twist and a JointState with wrong names are dropped; the node goes on."""
+    executor, node, peer = running
+    peer.publish_twist(float('nan'), 0.0, 0.0)
+    peer.publish_states([0.0] * 4, names=['a', 'b', 'c', 'd'])
+    peer.publish_states([0.0] * 3)
+    assert spin_until(executor, lambda: 'wheel_states dropped' in node._last_rejection
+                      and node.controller.feedback_age(1e12) == float('inf'))
+    peer.publish_twist(float('inf'), 0.0, 0.0)
+    assert spin_until(executor, lambda: 'cmd_vel dropped' in node._last_rejection)
+    assert 'not finite' in node._last_rejection
+    assert_allclose(node.controller._command, 0.0, atol=0)
+    count = len(peer.currents)
+    assert spin_until(executor, lambda: len(peer.currents) > count + 10)
+
+
+def test_live_retune_accepts_valid_and_rejects_invalid(running):
+    """Retune whole through SetParameters; reject a bad value with its rule; keep structure."""
+    executor, node, peer = running
+    before = node.controller.setup.gains.proportional.copy()
+    result = _set(executor, peer, 'controller.lqr.r_current', 0.5)
+    assert result.successful, result.reason
+    assert spin_until(executor, lambda: not np.allclose(
+        node.controller.setup.gains.proportional, before))
+    assert node.get_parameter('controller.lqr.r_current').value == 0.5
+
+    result = _set(executor, peer, 'controller.lqr.q_integral', -1.0)
+    assert not result.successful
+    assert "parameter 'controller.lqr.q_integral' must be > 0" in result.reason
+    assert node.get_parameter('controller.lqr.q_integral').value == 500.0
+
+    result = _set(executor, peer, 'controller.mode', 'pid')
+    assert not result.successful and 'must be one of lqr, siso' in result.reason
+
+    result = _set(executor, peer, 'robot.mass', 3.0)
+    assert not result.successful
+    assert node.get_parameter('robot.mass').value == 2.5
+
+    result = _set(executor, peer, 'controller.siso.bandwidth_hz', 20)
+    assert result.successful, result.reason
+    assert node.get_parameter('controller.siso.bandwidth_hz').value == 20.0
+
+    result = _set(executor, peer, 'controller.mode', 'siso')
+    assert result.successful, result.reason
+    assert spin_until(executor, lambda: node.controller.setup.gains.mode == 'siso')
+    assert node.controller.setup.gains.details['bandwidth_hz'] == 20.0
+
+
+def test_invalid_file_stops_start_up(tmp_path):
+    """A bad parameter stops construction with the ConfigError naming it."""
+    text = open(REPORT_CONFIG, encoding='utf-8').read().replace('radius: 0.028', 'radius: 0')
+    path = tmp_path / 'bad.yaml'
+    path.write_text(text)
+    with ros_context() as context:
+        with pytest.raises(ConfigError, match="'robot.wheel_radius' must be > 0"):
+            OmniControllerNode(context=context, cli_args=['--ros-args', '--params-file',
+                                                          str(path)])
+
+
+def test_integers_in_the_file_are_accepted(tmp_path):
+    """``gear_ratio: 4`` and integer angle lists are read as doubles."""
+    text = open(REPORT_CONFIG, encoding='utf-8').read()
+    text = text.replace('gear_ratio: 3.5', 'gear_ratio: 4').replace(
+        '[45.0, 135.0, 225.0, 315.0]', '[45, 135, 225, 315]')
+    path = tmp_path / 'integers.yaml'
+    path.write_text(text)
+    with ros_context() as context:
+        node = OmniControllerNode(context=context,
+                                  cli_args=['--ros-args', '--params-file', str(path)])
+        try:
+            assert node.get_parameter('motor.gear_ratio').value == 4.0
+            assert node.controller.params.motor.gear_ratio == 4.0
+        finally:
+            node.destroy_node()
