@@ -34,6 +34,10 @@ demo: $(STAMP)
 	mkdir -p $(ROS_LOG_DIR)
 	$(BIN)/ssl_omni model --config $(CONFIG)
 
+bench: $(STAMP)
+	mkdir -p $(ROS_LOG_DIR)
+	$(BIN)/python -m bench.run
+
 lint: $(STAMP)
 	$(BIN)/python -m pytest test/test_lint.py
 

@@ -11,7 +11,9 @@ keeps the time, publishes and reports. Topics (relative names, so they follow a 
   ``controller.rate_hz`` and ``diagnostics`` (diagnostic_msgs/DiagnosticArray) at 1 Hz.
 """
 
+import collections
 import threading
+import time
 from typing import Optional
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -32,6 +34,8 @@ from std_msgs.msg import Float64MultiArray
 COMMAND_QOS = QoSProfile(depth=1)
 DIAGNOSTICS_PERIOD = 1.0
 WARN_THROTTLE = 1.0
+#: Control periods kept for the jitter figures (two seconds at 1 kHz).
+JITTER_WINDOW = 2000
 
 
 class OmniControllerNode(Node):
@@ -50,6 +54,8 @@ class OmniControllerNode(Node):
         self._window_saturated = 0
         self._window_start = self._now()
         self._lock = threading.Lock()
+        self._periods = collections.deque(maxlen=JITTER_WINDOW)
+        self._last_wall = None
 
         # The control loop and its inputs share one group: they never run concurrently, while
         # parameter changes (default group) are designed beside them.
@@ -111,6 +117,10 @@ class OmniControllerNode(Node):
             self._reject(f'wheel_states dropped: {error}')
 
     def _on_control_timer(self) -> None:
+        wall = time.perf_counter()
+        if self._last_wall is not None:
+            self._periods.append(wall - self._last_wall)
+        self._last_wall = wall
         with self._lock:
             setup, self._pending_setup = self._pending_setup, None
         if setup is not None:
@@ -128,6 +138,16 @@ class OmniControllerNode(Node):
             self._window_steps = self._window_saturated = 0
         self._window_start = now
         self._diagnostics_publisher.publish(self.diagnostics(steps, saturated, elapsed, now))
+
+    def period_jitter(self):
+        """Return the median and 99th percentile of |wall-clock period - nominal| [s]."""
+        periods = list(self._periods)
+        if not periods:
+            return 0.0, 0.0
+        nominal = 1.0 / self._controller.params.controller.rate_hz
+        deviations = sorted(abs(period - nominal) for period in periods)
+        return (deviations[len(deviations) // 2],
+                deviations[min(len(deviations) - 1, int(0.99 * len(deviations)))])
 
     def diagnostics(self, steps: int, saturated: int, elapsed: float,
                     now: Optional[float] = None) -> DiagnosticArray:
@@ -147,10 +167,13 @@ class OmniControllerNode(Node):
             status.level = DiagnosticStatus.OK
             status.message = 'tracking'
         rate = steps / elapsed if elapsed > 0.0 else 0.0
+        p50, p99 = self.period_jitter()
         values = {
             'mode': controller.setup.gains.mode,
             'requested_rate_hz': f'{params.rate_hz:g}',
             'achieved_rate_hz': f'{rate:.1f}',
+            'period_jitter_p50_us': f'{p50 * 1e6:.1f}',
+            'period_jitter_p99_us': f'{p99 * 1e6:.1f}',
             'saturated_fraction': f'{saturated / steps:.4f}' if steps else '0',
             'cmd_vel_timeouts': str(controller.command_timeouts),
             'feedback_timeouts': str(controller.feedback_timeouts),

@@ -1,0 +1,1 @@
+"""Benchmarks of ssl_omni_control; run them all with ``make bench``."""

@@ -1,0 +1,34 @@
+"""Speed of the pure cores: one controller step, one model build, one LQR design."""
+
+from typing import List
+
+from bench.common import calls_per_second, Figure, REPORT_CONFIG
+import numpy as np
+from ssl_omni_control.controller import design_loop, OmniController
+from ssl_omni_control.dynamics import OmniModel
+from ssl_omni_control.params import load_params
+
+
+def run(quick: bool = False) -> List[Figure]:
+    """Return the figures of the controller core."""
+    seconds = 0.3 if quick else 1.5
+    params = load_params(REPORT_CONFIG)
+    model = OmniModel(params)
+    controller = OmniController(params, model=model)
+    speeds = np.zeros(model.wheel_count)
+    clock = [0.0]
+
+    def control_step():
+        clock[0] += 1e-3
+        controller.set_command((1.0, 0.2, 1.0), clock[0])
+        controller.set_feedback(speeds, clock[0])
+        controller.step(clock[0])
+
+    steps = calls_per_second(control_step, seconds=seconds)
+    designs = calls_per_second(lambda: design_loop(params, model), seconds=seconds, batch=5)
+    models = calls_per_second(lambda: OmniModel(params), seconds=seconds, batch=5)
+    return [
+        Figure('controller core step (command, feedback, step)', 1e6 / steps, 'us'),
+        Figure('LQR design (8-state DARE)', 1e3 / designs, 'ms'),
+        Figure('model build (all matrices of eqs. 1-26)', 1e3 / models, 'ms'),
+    ]
