@@ -25,6 +25,7 @@ setup(
         'console_scripts': [
             'ssl_omni = ssl_omni_control.cli:main',
             'omni_controller = ssl_omni_control.controller_node:main',
+            'omni_plant = ssl_omni_sim.plant_node:main',
         ],
     },
 )

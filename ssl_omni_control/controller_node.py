@@ -57,8 +57,8 @@ class OmniControllerNode(Node):
         self._periods = collections.deque(maxlen=JITTER_WINDOW)
         self._last_wall = None
 
-        # The control loop and its inputs share one group: they never run concurrently, while
-        # parameter changes (default group) are designed beside them.
+        # The control loop and its inputs share one group, so they never run concurrently even
+        # under a multi-threaded executor; gains are designed in the parameter callback.
         control = MutuallyExclusiveCallbackGroup()
         if params.controller.use_stamped_cmd_vel:
             self.create_subscription(TwistStamped, 'cmd_vel', self._on_twist_stamped,
@@ -92,7 +92,8 @@ class OmniControllerNode(Node):
         self.get_logger().warning(text, throttle_duration_sec=WARN_THROTTLE)
 
     def _prepare_retune(self, params: OmniParams) -> None:
-        # Runs in the parameter service's thread: design first, hand over whole.
+        # Runs in the parameter callback, never in a control step: design first, and hand the
+        # finished setup to the next control step whole.
         setup = prepare_setup(params, self._model)
         with self._lock:
             self._pending_setup = setup

@@ -8,14 +8,17 @@ way: a change that breaks a rule is rejected with the rule as the reason and the
 stays. Integers are accepted where a double is meant, from a params file and at run time.
 """
 
+import signal
 import sys
+import threading
 from typing import Any, Callable, Dict, Iterable, List, Optional
 
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 import rclpy
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 
 from ssl_omni_control.params import (BOOL, check_names, ConfigError, DOUBLE, DOUBLE_ARRAY,
                                      INTEGER, OmniParams, PARAMETER_SPECS, params_from_flat,
@@ -80,8 +83,7 @@ class NodeParameters:
     on_change : callable, optional
         Called with the new :class:`OmniParams` before a run-time change is accepted; raising
         ``ValueError`` rejects the change with the exception's text as the reason. It runs in
-        the parameter service's callback, so work done there stays off the control path when
-        the node uses a multi-threaded executor.
+        the parameter service's callback, never inside a control step.
 
     Raises
     ------
@@ -145,10 +147,12 @@ def run_node(node_factory: Callable[[], Node], name: str,
     """
     Run a node the Jazzy way; a configuration error ends with one line and exit code 2.
 
-    Spins a two-thread executor so parameter changes are handled beside the timers.
+    One thread spins every callback (on two cores a thread pool costs more than it gives).
+    SIGINT and SIGTERM end the spin between callbacks; the context is shut down only after
+    the last callback has returned, so no callback publishes on a dead context.
     """
     try:
-        rclpy.init(args=args)
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as error:  # rclpy raises its own RCLError for a bad --ros-args file
         print(f'{name}: error: {_first_line(error)}', file=sys.stderr)
         return EXIT_CONFIG
@@ -158,10 +162,14 @@ def run_node(node_factory: Callable[[], Node], name: str,
         print(f'{name}: error: {error}', file=sys.stderr)
         rclpy.try_shutdown()
         return EXIT_CONFIG
-    executor = MultiThreadedExecutor(num_threads=2)
+    stop = threading.Event()
+    for number in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(number, lambda *_: stop.set())
+    executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        executor.spin()
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -1,0 +1,156 @@
+"""
+The ``omni_plant`` node: the simulated robot of eq. (25) behind a motor driver.
+
+A thin shell over :class:`~ssl_omni_sim.plant.OmniPlant`. It steps the plant at a fixed
+``1 / plant.rate_hz`` of simulated time, paced to ``plant.real_time_factor`` times the wall
+clock (0: as fast as it can), and publishes that time on ``/clock``; every message carries it.
+
+- subscribes ``wheel_current_commands`` (std_msgs/Float64MultiArray, amperes, wheel order);
+- publishes ``wheel_states`` (sensor_msgs/JointState ``wheel_1``..``wheel_n``: angle [rad],
+  measured speed [rad/s], applied current [A]) every step, ``odom`` (nav_msgs/Odometry,
+  ``odom`` → ``base_link``, twist in ``base_link`` = r M⁺ ω_w) at ``plant.odom_rate_hz``, and
+  ``/clock`` (rosgraph_msgs/Clock) every step;
+- serves ``~/reset`` (std_srvs/Trigger): back to rest at the origin.
+"""
+
+import time
+from typing import Optional
+
+from msg_adapters import (arrays_to_joint_state, float64_multi_array_to_array, MessageError,
+                          pose_twist_to_odometry, seconds_to_time, wheel_joint_names)
+from nav_msgs.msg import Odometry
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data, QoSProfile
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+from ssl_omni_control.params import OmniParams
+from ssl_omni_control.ros_params import NodeParameters, run_node
+from ssl_omni_sim.plant import OmniPlant, PlantInputError
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+
+#: Only the newest current command matters.
+COMMAND_QOS = QoSProfile(depth=1)
+#: /clock as the ROS 2 time source expects it: reliable, keep the last.
+CLOCK_QOS = QoSProfile(depth=1)
+WARN_THROTTLE = 1.0
+#: At most this many steps per wall-clock tick when catching up after a stall.
+MAX_CATCH_UP_STEPS = 20
+#: Wall-clock tick of the 'as fast as it can' mode (real_time_factor 0) [s].
+FREE_RUN_TICK = 1e-4
+
+
+class OmniPlantNode(Node):
+    """The simulated plant as a ROS node: currents in, wheel states, odometry and clock out."""
+
+    def __init__(self, **kwargs):
+        super().__init__('omni_plant', **kwargs)
+        self._config = NodeParameters(self, on_change=self._check_change)
+        params = self._config.params
+        self._plant = OmniPlant(params)
+        self._names = wheel_joint_names(params.robot.wheel_count)
+        self._odom_every = max(1, round(params.plant.rate_hz / params.plant.odom_rate_hz))
+        self._step_count = 0
+        self._last_rejection = ''
+        self._pending_params: Optional[OmniParams] = None
+
+        group = MutuallyExclusiveCallbackGroup()
+        self.create_subscription(Float64MultiArray, 'wheel_current_commands',
+                                 self._on_currents, COMMAND_QOS, callback_group=group)
+        # Wheel states stream every step; the newest replaces a lost one.
+        self._states_publisher = self.create_publisher(JointState, 'wheel_states',
+                                                       qos_profile_sensor_data)
+        self._odom_publisher = self.create_publisher(Odometry, 'odom', 10)
+        self._clock_publisher = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
+        self.create_service(Trigger, '~/reset', self._on_reset, callback_group=group)
+
+        # The plant is the time source: it is paced by the wall clock, never by /clock.
+        factor = params.plant.real_time_factor
+        self._wall_period = self._plant.period / factor if factor > 0.0 else None
+        tick = self._wall_period if self._wall_period is not None else FREE_RUN_TICK
+        self._wall_start = time.monotonic()
+        self._timer = self.create_timer(tick, self._on_tick, callback_group=group,
+                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._publish(self._plant.reset())
+        self.get_logger().info(
+            f'plant ({params.plant.model}, {params.plant.driver}) of '
+            f'{params.robot.wheel_count} wheels at {params.plant.rate_hz:g} Hz, real-time '
+            f'factor {factor:g}')
+
+    @property
+    def plant(self) -> OmniPlant:
+        """Return the plant core (for tests and tools in the same process)."""
+        return self._plant
+
+    @property
+    def last_rejection(self) -> str:
+        """Return the text of the last dropped message ('' if none)."""
+        return self._last_rejection
+
+    def _check_change(self, params: OmniParams) -> None:
+        # Runs in the parameter service's thread; the stepping thread applies it whole.
+        self._pending_params = params
+
+    def _on_currents(self, msg: Float64MultiArray) -> None:
+        try:
+            self._plant.command(float64_multi_array_to_array(msg, len(self._names)))
+        except (MessageError, PlantInputError) as error:
+            self._last_rejection = f'wheel_current_commands dropped: {error}'
+            self.get_logger().warning(self._last_rejection, throttle_duration_sec=WARN_THROTTLE)
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
+        sample = self._plant.reset()
+        self._publish(sample)
+        response.success = True
+        response.message = f'plant at rest at the origin, t = {sample.time:.6f} s'
+        return response
+
+    def _on_tick(self) -> None:
+        if self._pending_params is not None:
+            self._plant.update_params(self._pending_params)
+            self._pending_params = None
+        if self._wall_period is None:
+            self._step_and_publish()
+            return
+        due = int((time.monotonic() - self._wall_start) / self._wall_period)
+        behind = due - self._step_count
+        if behind > MAX_CATCH_UP_STEPS:
+            # Stalled for long (a debugger, a suspended process): let time slip, not burst.
+            self._wall_start += (behind - MAX_CATCH_UP_STEPS) * self._wall_period
+            behind = MAX_CATCH_UP_STEPS
+        for _ in range(behind):
+            self._step_and_publish()
+
+    def _step_and_publish(self) -> None:
+        self._publish(self._plant.step())
+        self._step_count += 1
+
+    def _publish(self, sample) -> None:
+        stamp = seconds_to_time(sample.time)
+        try:
+            states = arrays_to_joint_state(self._names, sample.wheel_angles,
+                                           sample.measured_wheel_speeds,
+                                           sample.applied_currents, stamp)
+            odometry = None
+            if self._step_count % self._odom_every == 0:
+                odometry = pose_twist_to_odometry(sample.pose, sample.body_twist, stamp)
+        except MessageError as error:
+            # The plant never produces a non-finite number; should it, publish nothing.
+            self.get_logger().error(f'plant state not published: {error}',
+                                    throttle_duration_sec=WARN_THROTTLE)
+            return
+        self._clock_publisher.publish(ClockMsg(clock=stamp))
+        self._states_publisher.publish(states)
+        if odometry is not None:
+            self._odom_publisher.publish(odometry)
+
+
+def main(args=None) -> int:
+    """Run ``omni_plant``; exit code 2 on an invalid configuration."""
+    return run_node(OmniPlantNode, 'omni_plant', args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,117 @@
+"""The ``omni_plant`` node in-process: topics, clock, watchdog, reset and bad input."""
+
+import os
+
+from nav_msgs.msg import Odometry
+import numpy as np
+from numpy.testing import assert_allclose
+import pytest
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data, QoSProfile
+from ros_helpers import executor_with, ros_context, spin_until
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from ssl_omni_sim.plant_node import OmniPlantNode
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+
+pytestmark = pytest.mark.ros
+
+ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
+REPORT_CONFIG = os.path.join(ROOT, 'config', 'itandroids_ss.yaml')
+
+
+class Peer(Node):
+    """A test node that plays the controller and records what the plant publishes."""
+
+    def __init__(self, **kwargs):
+        super().__init__('plant_test_peer', **kwargs)
+        self.states, self.odometry, self.clock = [], [], []
+        self.create_subscription(JointState, 'wheel_states', self.states.append,
+                                 qos_profile_sensor_data)
+        self.create_subscription(Odometry, 'odom', self.odometry.append, 100)
+        self.create_subscription(Clock, '/clock', self.clock.append, QoSProfile(depth=100))
+        self.currents = self.create_publisher(Float64MultiArray, 'wheel_current_commands', 1)
+        self.reset = self.create_client(Trigger, 'omni_plant/reset')
+
+    def command(self, values):
+        """Publish one current command [A]."""
+        self.currents.publish(Float64MultiArray(data=[float(v) for v in values]))
+
+
+@pytest.fixture
+def running():
+    """Yield (executor, plant node, peer), the plant running as fast as it can."""
+    with ros_context() as context:
+        node = OmniPlantNode(context=context, cli_args=[
+            '--ros-args', '--params-file', REPORT_CONFIG,
+            '-p', 'plant.real_time_factor:=0.0', '-p', 'plant.odom_rate_hz:=100.0'])
+        peer = Peer(context=context)
+        with executor_with(context, node, peer) as executor:
+            yield executor, node, peer
+
+
+def _stamp(msg):
+    return msg.sec + msg.nanosec * 1e-9
+
+
+def test_forward_currents_drive_forward(running):
+    """Currents of the forward pattern move the robot forward; every topic carries sim time."""
+    executor, node, peer = running
+    pattern = np.array([-1.0, -1.0, 1.0, 1.0]) * 2.0
+
+    def driven():
+        peer.command(pattern)
+        return len(peer.odometry) >= 30
+
+    assert spin_until(executor, driven, timeout=30.0)
+    odometry = peer.odometry[-1]
+    assert odometry.header.frame_id == 'odom' and odometry.child_frame_id == 'base_link'
+    assert odometry.twist.twist.linear.x > 0.1
+    assert abs(odometry.twist.twist.linear.y) < 1e-9
+    assert odometry.pose.pose.position.x > 0.0
+    state = peer.states[-1]
+    assert state.name == ['wheel_1', 'wheel_2', 'wheel_3', 'wheel_4']
+    assert np.all(np.isfinite(state.velocity))
+    assert np.sign(state.velocity).tolist() == [-1.0, -1.0, 1.0, 1.0]
+    assert_allclose(np.abs(state.effort), 2.0, rtol=1e-9)
+    # Simulated time advances by exactly 1 ms a step, and messages carry it.
+    stamps = [_stamp(msg.clock) for msg in peer.clock[-20:]]
+    assert_allclose(np.diff(stamps), 1e-3, rtol=0, atol=1e-9)
+    state_time = _stamp(state.header.stamp)
+    assert state_time * 1e3 == pytest.approx(round(state_time * 1e3), abs=1e-6)
+    odom_stamps = [_stamp(msg.header.stamp) for msg in peer.odometry[-5:]]
+    assert_allclose(np.diff(odom_stamps), 0.01, atol=1e-9)
+
+
+def test_watchdog_and_reset(running):
+    """Without commands the driver applies zero current; ~/reset brings the robot to rest."""
+    executor, node, peer = running
+    for _ in range(5):
+        peer.command([-3.0, -3.0, 3.0, 3.0])
+        executor.spin_once(timeout_sec=0.01)
+    start = node.plant.time
+    assert spin_until(executor, lambda: node.plant.time > start + 0.2, timeout=30.0)
+    assert_allclose(peer.states[-1].effort, 0.0, atol=0)
+    assert peer.reset.wait_for_service(timeout_sec=5.0)
+    future = peer.reset.call_async(Trigger.Request())
+    assert spin_until(executor, future.done)
+    assert future.result().success
+    assert 'at rest at the origin' in future.result().message
+    assert np.max(np.abs(node.plant.wheel_speeds)) < 1e-12
+    assert abs(node.plant.pose[0]) < 1e-12
+
+
+@pytest.mark.parametrize('values', [[1.0, 2.0, 3.0], [float('nan'), 0.0, 0.0, 0.0],
+                                    [float('inf'), 0.0, 0.0, 0.0]])
+def test_bad_commands_dropped(running, values):
+    """A command of the wrong length or non-finite is dropped; the last valid one stands."""
+    executor, node, peer = running
+    peer.command([0.5, 0.5, 0.5, 0.5])
+    assert spin_until(executor, lambda: len(peer.states) > 3
+                      and abs(peer.states[-1].effort[0] - 0.5) < 1e-9, timeout=30.0)
+    peer.command(values)
+    assert spin_until(executor, lambda: 'wheel_current_commands dropped' in node.last_rejection)
+    count = len(peer.states)
+    assert spin_until(executor, lambda: len(peer.states) > count + 3)
+    assert peer.states[-1].effort[0] == pytest.approx(0.5, abs=1e-9)
