@@ -10,6 +10,7 @@ Every invalid input ends with exit code 2 and one line on stderr, before any wor
 """
 
 import argparse
+import importlib
 import json
 import math
 import sys
@@ -23,6 +24,10 @@ from ssl_omni_control.dynamics import OmniModel
 from ssl_omni_control.params import ConfigError, load_params, params_from_flat, read_params_file
 
 EXIT_USAGE = 2
+
+#: Modules that add a subcommand of their own: each has ``add_parser(commands)``, which
+#: registers its parser with ``set_defaults(handler=...)``. Imported only when used.
+TOOL_MODULES = ('ssl_omni_sim.envelope',)
 
 #: (JSON key, description, unit) of every matrix ``ssl_omni model`` prints, in order.
 MODEL_QUANTITIES = (
@@ -223,6 +228,14 @@ def build_parser() -> argparse.ArgumentParser:
                        help='design to print (default: controller.mode of the file)')
     gains.add_argument('--json', action='store_true', help='print one JSON object')
     gains.set_defaults(handler=_command_gains)
+    for name in TOOL_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as error:
+            if error.name != name:
+                raise
+            continue
+        module.add_parser(commands)
     return parser
 
 
