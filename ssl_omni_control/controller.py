@@ -22,7 +22,7 @@ path) and swapped in whole by :meth:`OmniController.apply`.
 
 from dataclasses import dataclass
 import math
-from typing import Optional
+from typing import NamedTuple, Optional, Tuple
 
 import numpy as np
 
@@ -70,9 +70,8 @@ def prepare_setup(params: OmniParams, model: OmniModel) -> ControllerSetup:
                            gains=design_loop(params, model))
 
 
-@dataclass(frozen=True)
-class ControlOutput:
-    """One control step's result."""
+class ControlOutput(NamedTuple):
+    """One control step's result (a named tuple: it is built every step)."""
 
     currents: np.ndarray
     reference: WheelReference
@@ -82,10 +81,10 @@ class ControlOutput:
 
 
 def _finite_vector(name: str, value, length: int) -> np.ndarray:
-    array = np.asarray(value, dtype=float)
+    array = np.array(value, dtype=float)
     if array.shape != (length,):
         raise ValueError(f'{name} must have {length} values, got shape {array.shape}')
-    if not np.all(np.isfinite(array)):
+    if not np.isfinite(array).all():
         raise ValueError(f'{name} must be finite, got {array.tolist()}')
     return array
 
@@ -96,22 +95,41 @@ class OmniController:
     def __init__(self, params: OmniParams, *, model: Optional[OmniModel] = None):
         self.model = model if model is not None else OmniModel(params)
         self._count = self.model.wheel_count
-        self._ff_inertia = self.model.H_j / self.model.k_j
-        self._ff_damping = self.model.C_j / self.model.k_j
+        self._wheel_map = np.kron(np.eye(2), self.model.M / self.model.wheel_radius)
         setup = prepare_setup(params, self.model)
         self._shaper = ReferenceShaper(self.model, setup.limits)
-        self._setup = setup
-        self._command = np.zeros(3)
+        self._install(setup)
+        self._command: Tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._command_time = -math.inf
         self._feedback = np.zeros(self._count)
         self._feedback_time = -math.inf
         self._feedback_lost = True
         self._integral = np.zeros(self._count)
+        self._zero_output = np.zeros(self._count)
         self.steps = 0
         self.saturated_steps = 0
         self.command_timeouts = 0
         self.feedback_timeouts = 0
         self._command_was_fresh = False
+
+    def _install(self, setup: ControllerSetup) -> None:
+        # One matrix maps [omega_ref; omega_ref'] to feedback-on-reference plus feedforward:
+        # j = K_p (omega_ref - omega) + K_i z + (H_j omega_ref' + C_j omega_ref) / k_j.
+        gains, model = setup.gains, self.model
+        reference_gain = np.array(gains.proportional)
+        acceleration_gain = np.zeros_like(reference_gain)
+        if setup.params.controller.feedforward:
+            reference_gain = reference_gain + model.C_j / model.k_j
+            acceleration_gain = model.H_j / model.k_j
+        self._reference_gain = np.hstack((reference_gain, acceleration_gain))
+        self._proportional = gains.proportional
+        self._integral_gain = gains.integral
+        self._period = gains.period
+        controller = setup.params.controller
+        self._cmd_vel_timeout = controller.cmd_vel_timeout
+        self._feedback_timeout = controller.feedback_timeout
+        self._max_current = setup.params.motor.max_current
+        self._setup = setup
 
     @property
     def setup(self) -> ControllerSetup:
@@ -126,7 +144,17 @@ class OmniController:
     @property
     def period(self) -> float:
         """Return the control period [s]."""
-        return self._setup.gains.period
+        return self._period
+
+    @property
+    def command(self) -> np.ndarray:
+        """Return the last accepted command [v, v_n, omega]."""
+        return np.array(self._command)
+
+    @property
+    def integral(self) -> np.ndarray:
+        """Return a copy of the integral states z [rad]."""
+        return self._integral.copy()
 
     def feedback_age(self, time: float) -> float:
         """Return how old the last wheel feedback is at ``time`` [s] (inf if none yet)."""
@@ -139,11 +167,12 @@ class OmniController:
         if setup.gains.mode != self._setup.gains.mode:
             self._integral = np.zeros(self._count)
         self._shaper.limits = setup.limits
-        self._setup = setup
+        self._install(setup)
 
     def set_command(self, twist, time: float) -> None:
         """Take a body twist [v, v_n, omega] commanded at ``time`` [s]; raise if not finite."""
-        self._command = _finite_vector('twist', twist, 3)
+        checked = _finite_vector('twist', twist, 3)
+        self._command = (float(checked[0]), float(checked[1]), float(checked[2]))
         self._command_time = float(time)
 
     def set_feedback(self, wheel_speeds, time: float) -> None:
@@ -153,7 +182,7 @@ class OmniController:
 
     def reset(self) -> None:
         """Forget commands, feedback, reference and integrators."""
-        self._command = np.zeros(3)
+        self._command = (0.0, 0.0, 0.0)
         self._command_time = -math.inf
         self._feedback_time = -math.inf
         self._feedback_lost = True
@@ -163,42 +192,44 @@ class OmniController:
     def _command_is_fresh(self, time: float) -> bool:
         if self._command_time == -math.inf:
             return False
-        timeout = self._setup.params.controller.cmd_vel_timeout
+        timeout = self._cmd_vel_timeout
         return timeout == 0.0 or time - self._command_time <= timeout
 
     def step(self, time: float) -> ControlOutput:
         """Run one control step at ``time`` [s]; return the currents [A] and the reference."""
-        setup = self._setup
-        controller = setup.params.controller
         self.steps += 1
         fresh = self._command_is_fresh(time)
         if self._command_was_fresh and not fresh:
             self.command_timeouts += 1
         self._command_was_fresh = fresh
-        target = self._command if fresh else np.zeros(3)
-        feedback_ok = time - self._feedback_time <= controller.feedback_timeout
-        if not feedback_ok:
+        target = self._command if fresh else (0.0, 0.0, 0.0)
+        if time - self._feedback_time > self._feedback_timeout:
             if not self._feedback_lost:
                 self.feedback_timeouts += 1
             self._feedback_lost = True
-            reference = self._shaper.step(np.zeros(3), setup.gains.period)
-            return ControlOutput(np.zeros(self._count), reference, False, False, fresh)
+            reference, _ = self._reference(self._shaper.step_twist((0.0, 0.0, 0.0),
+                                                                   self._period))
+            return ControlOutput(self._zero_output.copy(), reference, False, False, fresh)
         if self._feedback_lost:
             self._feedback_lost = False
             self._integral = np.zeros(self._count)
             self._shaper.reset(self.model.body_twist(self._feedback))
-        reference = self._shaper.step(target, setup.gains.period)
-        error = reference.wheel_speeds - self._feedback
-        currents = setup.gains.proportional @ error + setup.gains.integral @ self._integral
-        if controller.feedforward:
-            currents += (self._ff_inertia @ reference.wheel_accelerations
-                         + self._ff_damping @ reference.wheel_speeds)
-        limit = setup.params.motor.max_current
-        largest = float(np.max(np.abs(currents)))
-        saturated = largest > limit
+        reference, wheels = self._reference(self._shaper.step_twist(target, self._period))
+        currents = (self._reference_gain @ wheels - self._proportional @ self._feedback
+                    + self._integral_gain @ self._integral)
+        largest = max(currents.max(), -currents.min())
+        saturated = largest > self._max_current
         if saturated:
-            currents *= limit / largest
+            currents *= self._max_current / largest
             self.saturated_steps += 1
         else:
-            self._integral += setup.gains.period * error
+            self._integral += self._period * (reference.wheel_speeds - self._feedback)
         return ControlOutput(currents, reference, saturated, True, fresh)
+
+    def _reference(self, twist_and_rate) -> Tuple[WheelReference, np.ndarray]:
+        """Return the reference sample and its wheel terms [omega_ref; omega_ref'] (eq. 6)."""
+        twist, rate = twist_and_rate
+        both = np.array(twist + rate)
+        wheels = self._wheel_map @ both
+        count = self._count
+        return WheelReference(both[:3], both[3:], wheels[:count], wheels[count:]), wheels

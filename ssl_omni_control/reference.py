@@ -10,16 +10,21 @@ The command [v, v_n, omega] (REP-103, base_link) passes, in order:
 3. acceleration limits on the change of the reference: |[v', v_n']| <= max_linear_acceleration
    (again by magnitude) and |omega'| <= max_angular_acceleration.
 
-The result and its rate are mapped to wheel space through eq. (6): omega_ref = (1/r) M v_ref,
-which keeps the reference in range(M) (no wheel-fighting component, MODEL_NOTES P2).
+The result and its rate map to wheel space through eq. (6): omega_ref = (1/r) M v_ref, which
+keeps the reference in range(M) (no wheel-fighting component, MODEL_NOTES P2).
+
+The shaper runs at the control rate, so it works on plain floats: a twist is a 3-tuple.
 """
 
 from dataclasses import dataclass
+import math
+from typing import NamedTuple, Sequence, Tuple
 
 import numpy as np
-
 from ssl_omni_control.dynamics import OmniModel
 from ssl_omni_control.params import ControllerParams
+
+Twist = Tuple[float, float, float]
 
 
 @dataclass(frozen=True)
@@ -45,9 +50,8 @@ class ReferenceLimits:
                    controller.voltage_margin * model.free_speed_limit())
 
 
-@dataclass(frozen=True)
-class WheelReference:
-    """One sample of the reference: body twist and its rate, and the wheel speeds and rates."""
+class WheelReference(NamedTuple):
+    """One sample of the reference: body twist and its rate, wheel speeds and their rates."""
 
     twist: np.ndarray
     twist_rate: np.ndarray
@@ -55,59 +59,111 @@ class WheelReference:
     wheel_accelerations: np.ndarray
 
 
-def limit_velocity(twist: np.ndarray, limits: ReferenceLimits, model: OmniModel) -> np.ndarray:
-    """Return ``twist`` within the velocity limits and the wheel-speed limit (steps 1, 2)."""
-    limited = np.array(twist, dtype=float)
-    speed = float(np.hypot(limited[0], limited[1]))
-    if speed > limits.max_linear_velocity:
-        limited[:2] *= limits.max_linear_velocity / speed
-    limited[2] = float(np.clip(limited[2], -limits.max_angular_velocity,
-                               limits.max_angular_velocity))
-    return scale_to_wheel_limit(limited, limits.max_wheel_speed, model)
+class _WheelRows:
+    """The rows of (1/r) M as tuples, for the wheel-speed limit on plain floats."""
+
+    def __init__(self, model: OmniModel):
+        scaled = model.M / model.wheel_radius
+        self.rows = tuple(tuple(float(x) for x in row) for row in scaled)
+
+    def fastest(self, twist: Twist) -> float:
+        """Return max_i |omega_i| [rad/s] for ``twist`` (eq. 6)."""
+        v, v_n, omega = twist
+        return max(abs(a * v + b * v_n + c * omega) for a, b, c in self.rows)
 
 
-def scale_to_wheel_limit(twist: np.ndarray, max_wheel_speed: float,
+def scale_to_wheel_limit(twist: Sequence[float], max_wheel_speed: float,
                          model: OmniModel) -> np.ndarray:
     """Scale the whole twist so no wheel turns faster than ``max_wheel_speed`` [rad/s]."""
-    fastest = float(np.max(np.abs(model.wheel_speeds(twist))))
+    twist = tuple(float(x) for x in twist)
+    return np.array(_scale(twist, max_wheel_speed, _WheelRows(model)))
+
+
+def _scale(twist: Twist, max_wheel_speed: float, rows: _WheelRows) -> Twist:
+    fastest = rows.fastest(twist)
     if fastest > max_wheel_speed:
-        return twist * (max_wheel_speed / fastest)
+        factor = max_wheel_speed / fastest
+        return (twist[0] * factor, twist[1] * factor, twist[2] * factor)
     return twist
+
+
+def _limit_velocity(twist: Twist, limits: ReferenceLimits, rows: _WheelRows) -> Twist:
+    v, v_n, omega = twist
+    speed = math.hypot(v, v_n)
+    if speed > limits.max_linear_velocity:
+        factor = limits.max_linear_velocity / speed
+        v, v_n = v * factor, v_n * factor
+    omega = min(max(omega, -limits.max_angular_velocity), limits.max_angular_velocity)
+    return _scale((v, v_n, omega), limits.max_wheel_speed, rows)
+
+
+def limit_velocity(twist: Sequence[float], limits: ReferenceLimits,
+                   model: OmniModel) -> np.ndarray:
+    """Return ``twist`` within the velocity limits and the wheel-speed limit (steps 1, 2)."""
+    twist = tuple(float(x) for x in twist)
+    return np.array(_limit_velocity(twist, limits, _WheelRows(model)))
 
 
 class ReferenceShaper:
     """Rate-limits the commanded twist; holds the current reference twist."""
 
     def __init__(self, model: OmniModel, limits: ReferenceLimits):
-        self._model = model
-        self.limits = limits
-        self._twist = np.zeros(3)
+        self._rows = _WheelRows(model)
+        self._wheel_map = np.kron(np.eye(2), model.M / model.wheel_radius)
+        self._limits = limits
+        self._twist: Twist = (0.0, 0.0, 0.0)
+        self._last_command = None
+        self._last_target: Twist = (0.0, 0.0, 0.0)
+
+    @property
+    def limits(self) -> ReferenceLimits:
+        """Return the limits in force."""
+        return self._limits
+
+    @limits.setter
+    def limits(self, limits: ReferenceLimits) -> None:
+        self._limits = limits
+        self._last_command = None
+        self._twist = _scale(self._twist, limits.max_wheel_speed, self._rows)
 
     @property
     def twist(self) -> np.ndarray:
-        """Return a copy of the current reference twist [m/s, m/s, rad/s]."""
-        return self._twist.copy()
+        """Return the current reference twist [m/s, m/s, rad/s]."""
+        return np.array(self._twist)
 
-    def reset(self, twist: np.ndarray = None) -> None:
+    def reset(self, twist: Sequence[float] = None) -> None:
         """Restart the reference from ``twist`` (default: at rest), within the limits."""
-        start = np.zeros(3) if twist is None else np.asarray(twist, dtype=float)
-        self._twist = limit_velocity(start, self.limits, self._model)
+        start = (0.0, 0.0, 0.0) if twist is None else tuple(float(x) for x in twist)
+        self._twist = _limit_velocity(start, self._limits, self._rows)
 
-    def step(self, command: np.ndarray, period: float) -> WheelReference:
-        """Advance the reference by ``period`` [s] towards ``command``; return the sample."""
-        limits = self.limits
-        target = limit_velocity(command, limits, self._model)
-        change = target - self._twist
+    def step_twist(self, command: Twist, period: float) -> Tuple[Twist, Twist]:
+        """Advance by ``period`` [s] towards ``command``; return (twist, rate) as tuples."""
+        limits = self._limits
+        if command != self._last_command:
+            self._last_target = _limit_velocity(command, limits, self._rows)
+            self._last_command = command
+        target = self._last_target
+        old = self._twist
+        d_v, d_vn, d_omega = target[0] - old[0], target[1] - old[1], target[2] - old[2]
         linear_step = limits.max_linear_acceleration * period
-        linear_change = float(np.hypot(change[0], change[1]))
+        linear_change = math.hypot(d_v, d_vn)
         if linear_change > linear_step:
-            change[:2] *= linear_step / linear_change
+            factor = linear_step / linear_change
+            d_v, d_vn = d_v * factor, d_vn * factor
         angular_step = limits.max_angular_acceleration * period
-        change[2] = float(np.clip(change[2], -angular_step, angular_step))
+        d_omega = min(max(d_omega, -angular_step), angular_step)
         # Separate linear and angular steps can leave the convex wheel-speed set by a little.
-        twist = scale_to_wheel_limit(self._twist + change, limits.max_wheel_speed, self._model)
-        rate = (twist - self._twist) / period
+        twist = _scale((old[0] + d_v, old[1] + d_vn, old[2] + d_omega),
+                       limits.max_wheel_speed, self._rows)
         self._twist = twist
-        return WheelReference(twist=twist.copy(), twist_rate=rate,
-                              wheel_speeds=self._model.wheel_speeds(twist),
-                              wheel_accelerations=self._model.wheel_speeds(rate))
+        rate = ((twist[0] - old[0]) / period, (twist[1] - old[1]) / period,
+                (twist[2] - old[2]) / period)
+        return twist, rate
+
+    def step(self, command: Sequence[float], period: float) -> WheelReference:
+        """Advance by ``period`` [s] towards ``command``; return the sample with wheel terms."""
+        twist, rate = self.step_twist(tuple(float(x) for x in command), period)
+        both = np.array(twist + rate)
+        wheels = self._wheel_map @ both
+        count = wheels.shape[0] // 2
+        return WheelReference(both[:3], both[3:], wheels[:count], wheels[count:])

@@ -1,0 +1,165 @@
+"""
+The tracking report of a closed-loop run: the figures an SSL engineer reads first.
+
+From a :class:`~ssl_omni_sim.lockstep.RunRecord`: RMS and peak body-velocity error per axis
+against the limited reference; rise (10-90 %) and settling (2 % band) time of each step of the
+command; peak and RMS current per wheel; copper-loss energy; the fraction of time any wheel
+saturated; the null-space speed (MODEL_NOTES P2); and the final pose error against the path
+the commanded twist itself would give (integrated exactly, arc by arc).
+"""
+
+from dataclasses import asdict, dataclass
+import math
+from typing import List, Tuple
+
+import numpy as np
+from ssl_omni_sim import se2
+from ssl_omni_sim.lockstep import RunRecord
+from ssl_omni_sim.scenarios import Scenario
+
+AXES = ('v', 'v_n', 'omega')
+UNITS = ('m/s', 'm/s', 'rad/s')
+#: A change of the command counts as a step when it is at least this large (per axis unit).
+STEP_THRESHOLD = 0.2
+#: Segments shorter than this are not analysed as steps [s].
+MIN_STEP_SEGMENT = 0.3
+#: Settling band, as a fraction of the step size.
+SETTLING_BAND = 0.02
+
+
+@dataclass(frozen=True)
+class StepFigures:
+    """One step of one axis: size, rise and settling time, overshoot, final error."""
+
+    axis: str
+    start: float
+    size: float
+    rise_time: float
+    settling_time: float
+    overshoot: float
+    steady_state_error: float
+
+
+@dataclass(frozen=True)
+class RunReport:
+    """The figures of one run; see the module docstring."""
+
+    scenario: str
+    mode: str
+    duration: float
+    rms_error: Tuple[float, float, float]
+    peak_error: Tuple[float, float, float]
+    steps: Tuple[StepFigures, ...]
+    peak_current: Tuple[float, ...]
+    rms_current: Tuple[float, ...]
+    copper_loss: float
+    saturated_fraction: float
+    null_space_rms: float
+    null_space_peak: float
+    final_position_error: float
+    final_heading_error: float
+
+    def as_dict(self) -> dict:
+        """Return the report as JSON-ready values."""
+        return asdict(self)
+
+
+def commanded_path(scenario: Scenario, period: float, steps: int) -> np.ndarray:
+    """Return the pose [x, y, psi] after ``steps`` periods of the commanded twist, exactly."""
+    pose = (0.0, 0.0, 0.0)
+    for step in range(steps):
+        twist = scenario.command_at(step * period)
+        pose = se2.advance_pose(pose, twist[0] * period, twist[1] * period, twist[2] * period,
+                                twist, twist, period)
+    return np.array(pose)
+
+
+def _crossing(time: np.ndarray, value: np.ndarray, level: float, rising: bool) -> float:
+    hits = np.nonzero(value >= level if rising else value <= level)[0]
+    return float(time[hits[0]]) if hits.size else math.nan
+
+
+def _step_figures(record: RunRecord, scenario: Scenario) -> List[StepFigures]:
+    figures = []
+    previous = np.zeros(3)
+    for start, end, twist in scenario.segments():
+        target = np.array(twist)
+        if end - start >= MIN_STEP_SEGMENT:
+            window = (record.time >= start) & (record.time < end)
+            time = record.time[window] - start
+            for axis in range(3):
+                before = _final_reference(record, start, axis)
+                after = record.reference[window][-1, axis]
+                size = after - before
+                if abs(target[axis] - previous[axis]) < STEP_THRESHOLD or \
+                        abs(size) < STEP_THRESHOLD:
+                    continue
+                actual = (record.twist[window][:, axis] - before) / size
+                rise = (_crossing(time, actual, 0.9, True) - _crossing(time, actual, 0.1, True))
+                outside = np.nonzero(np.abs(actual - 1.0) > SETTLING_BAND)[0]
+                if outside.size == 0:
+                    settling = 0.0
+                elif outside[-1] + 1 < time.size:
+                    settling = float(time[outside[-1] + 1])
+                else:
+                    settling = math.nan
+                tail = max(1, time.size // 10)
+                figures.append(StepFigures(
+                    axis=AXES[axis], start=start, size=float(size), rise_time=float(rise),
+                    settling_time=settling, overshoot=float(max(0.0, np.max(actual) - 1.0)),
+                    steady_state_error=float(np.mean(np.abs(
+                        record.twist[window][-tail:, axis] - after)))))
+        previous = target
+    return figures
+
+
+def _final_reference(record: RunRecord, time: float, axis: int) -> float:
+    before = np.nonzero(record.time < time)[0]
+    return float(record.reference[before[-1], axis]) if before.size else 0.0
+
+
+def analyse(record: RunRecord, scenario: Scenario) -> RunReport:
+    """Return the report of ``record``, a run of ``scenario``."""
+    error = record.twist - record.reference
+    target = commanded_path(scenario, record.period, record.time.size)
+    final = record.pose[-1]
+    return RunReport(
+        scenario=record.scenario, mode=record.mode,
+        duration=float(record.time.size * record.period),
+        rms_error=tuple(float(x) for x in np.sqrt(np.mean(error ** 2, axis=0))),
+        peak_error=tuple(float(x) for x in np.max(np.abs(error), axis=0)),
+        steps=tuple(_step_figures(record, scenario)),
+        peak_current=tuple(float(x) for x in np.max(np.abs(record.applied_currents), axis=0)),
+        rms_current=tuple(float(x) for x in np.sqrt(np.mean(record.applied_currents ** 2,
+                                                            axis=0))),
+        copper_loss=record.copper_loss,
+        saturated_fraction=float(np.mean(record.saturated)),
+        null_space_rms=float(np.sqrt(np.mean(record.null_space_speed ** 2))),
+        null_space_peak=float(np.max(record.null_space_speed)),
+        final_position_error=float(np.hypot(*(final[:2] - target[:2]))),
+        final_heading_error=float(abs(math.remainder(final[2] - target[2], 2 * math.pi))))
+
+
+def format_report(report: RunReport) -> str:
+    """Return the report as text a person reads."""
+    lines = [f'{report.scenario} with {report.mode}, {report.duration:.3f} s simulated',
+             '  body-velocity error against the limited reference:']
+    for axis, unit, rms, peak in zip(AXES, UNITS, report.rms_error, report.peak_error):
+        lines.append(f'    {axis:6s} RMS {rms:.4f} {unit:6s} peak {peak:.4f} {unit}')
+    if report.steps:
+        lines.append('  steps:      axis     size    rise [s]  settle [s]  overshoot  '
+                     'steady error')
+        for step in report.steps:
+            lines.append(f'    t={step.start:5.2f}  {step.axis:6s} {step.size:+7.3f}  '
+                         f'{step.rise_time:9.4f}  {step.settling_time:10.4f}  '
+                         f'{100 * step.overshoot:8.2f}%  {step.steady_state_error:.2e}')
+    peaks = ', '.join(f'{x:.2f}' for x in report.peak_current)
+    rms = ', '.join(f'{x:.2f}' for x in report.rms_current)
+    lines += [f'  current per wheel [A]: peak {peaks}; RMS {rms}',
+              f'  copper loss: {report.copper_loss:.3f} J;  saturated '
+              f'{100 * report.saturated_fraction:.1f}% of the time',
+              f'  null-space speed |P w| (P2): RMS {report.null_space_rms:.3g} rad/s, peak '
+              f'{report.null_space_peak:.3g} rad/s',
+              f'  final pose against the commanded path: {report.final_position_error:.4f} m, '
+              f'{report.final_heading_error:.4f} rad']
+    return '\n'.join(lines)

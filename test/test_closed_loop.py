@@ -1,0 +1,147 @@
+"""
+Closed loop with the plant core, no ROS: steps and a spin-while-driving manoeuvre.
+
+Oracles: the reference is rate-limited, so a step of size S at acceleration limit A cannot
+settle before S / A and, with feedforward and integral action, settles right after it; a
+robot that translates at 1 m/s in odom while spinning keeps a constant world-frame velocity
+(its heading lags the command by the ramp of omega, ½ omega_max² / alpha_max).
+"""
+
+import math
+
+from model_fixtures import default_flat
+import numpy as np
+import pytest
+from ssl_omni_control.params import params_from_flat
+from ssl_omni_sim.lockstep import run_lockstep
+from ssl_omni_sim.report import analyse
+from ssl_omni_sim.scenarios import get_scenario, Scenario
+
+LAYOUTS = {'report': {}, 'asymmetric': {'robot.wheel_angles_deg': [60.0, 135.0, 225.0, 300.0]}}
+LINEAR_ACCELERATION = 4.0
+ANGULAR_ACCELERATION = 40.0
+
+
+def _params(layout, **overrides):
+    return params_from_flat(default_flat(**LAYOUTS[layout], **overrides))
+
+
+def _ramp_time(step):
+    limit = ANGULAR_ACCELERATION if step.axis == 'omega' else LINEAR_ACCELERATION
+    return abs(step.size) / limit
+
+
+@pytest.mark.parametrize('layout', sorted(LAYOUTS))
+@pytest.mark.parametrize('mode', ['lqr', 'siso'])
+def test_steps_settle_right_after_the_reference_ramp(mode, layout):
+    """Steps in v, v_n and omega settle within 25 ms of the ramp, with no steady error."""
+    params = _params(layout, **{'controller.mode': mode})
+    scenario = get_scenario('step')
+    report = analyse(run_lockstep(params, scenario), scenario)
+    assert [step.axis for step in report.steps] == ['v', 'v', 'v_n', 'v_n', 'omega', 'omega']
+    for step in report.steps:
+        ramp = _ramp_time(step)
+        # Inside the 2 % band a sample after 98 % of the ramp, within 25 ms of its end.
+        assert ramp * (1 - 0.02) - 0.003 <= step.settling_time <= ramp + 0.025, step
+        assert step.steady_state_error < 1e-6, step
+        assert step.overshoot < 0.02, step
+    assert max(report.rms_error[:2]) < 0.003
+    assert report.saturated_fraction == 0.0
+    # The reference and feedforward lie in range(M); only the feedback of per-wheel loops
+    # with unequal gains (SISO on an asymmetric layout) stirs the null space, a little.
+    assert report.null_space_peak < (1e-9 if (mode, layout) != ('siso', 'asymmetric')
+                                     else 0.05)
+
+
+@pytest.mark.parametrize('layout', sorted(LAYOUTS))
+@pytest.mark.parametrize('mode', ['lqr', 'siso'])
+def test_spin_while_driving_keeps_the_world_velocity(mode, layout):
+    """Driving at 1 m/s in odom while spinning at 3 rad/s: constant world velocity."""
+    params = _params(layout, **{'controller.mode': mode})
+    scenario = get_scenario('spin_drive')
+    record = run_lockstep(params, scenario)
+    settled = (record.time > 0.5) & (record.time < 3.0)
+    heading = record.pose[settled, 2]
+    v, v_n = record.twist[settled, 0], record.twist[settled, 1]
+    world = np.column_stack((np.cos(heading) * v - np.sin(heading) * v_n,
+                             np.sin(heading) * v + np.cos(heading) * v_n))
+    speed = np.hypot(world[:, 0], world[:, 1])
+    direction = np.arctan2(world[:, 1], world[:, 0])
+    lag = 0.5 * 3.0 ** 2 / ANGULAR_ACCELERATION
+    np.testing.assert_allclose(speed, 1.0, atol=0.005)
+    # The command, re-sent every 10 ms for the heading it assumes, turns 0.03 rad a step.
+    assert np.ptp(direction) < 0.035
+    assert -lag - 0.01 < np.mean(direction) < -lag + 0.045
+    np.testing.assert_allclose(record.twist[settled, 2], 3.0, atol=0.01)
+    report = analyse(record, scenario)
+    assert max(report.rms_error) < 0.02
+
+
+@pytest.mark.parametrize('mode', ['lqr', 'siso'])
+def test_integral_action_removes_the_error_of_a_wrong_model(mode):
+    """A plant 20% heavier than the controller thinks still reaches the speed exactly."""
+    params = _params('report', **{'controller.mode': mode})
+    heavy = _params('report', **{'robot.mass': 3.0, 'robot.inertia': 0.0096})
+    scenario = get_scenario('step')
+    report = analyse(run_lockstep(params, scenario, plant_params=heavy), scenario)
+    for step in report.steps:
+        assert step.steady_state_error < 1e-4, step
+        assert step.settling_time < _ramp_time(step) + 0.06, step
+
+
+def test_inertia_correction_buys_tracking_without_feedforward():
+    """Without feedforward the report's inertia correction halves the error or better."""
+    scenario = get_scenario('step')
+    errors = {}
+    for mode, inertia in (('lqr', 'corrected'), ('siso', 'corrected'),
+                          ('siso', 'motor_only')):
+        params = _params('report', **{'controller.mode': mode, 'controller.feedforward': False,
+                                      'controller.siso.inertia': inertia})
+        errors[mode, inertia] = analyse(run_lockstep(params, scenario), scenario).rms_error[0]
+    assert errors['siso', 'corrected'] < 0.5 * errors['siso', 'motor_only']
+    assert errors['lqr', 'corrected'] < errors['siso', 'corrected']
+
+
+@pytest.mark.parametrize('mode', ['lqr', 'siso'])
+def test_saturation_with_anti_windup_does_not_overshoot(mode):
+    """A demand beyond the current limit saturates, and the integrators do not wind up."""
+    params = _params('report', **{'controller.mode': mode,
+                                  'controller.max_linear_acceleration': 60.0,
+                                  'controller.feedforward': False})
+    scenario = Scenario('fast step', (0.0,), ((2.0, 0.0, 0.0),), 1.0)
+    record = run_lockstep(params, scenario)
+    report = analyse(record, scenario)
+    assert report.saturated_fraction > 0.01
+    assert np.max(np.abs(record.currents)) <= 5.0 + 1e-12
+    assert np.max(record.twist[:, 0]) < 2.0 * 1.03
+    assert abs(record.twist[-1, 0] - 2.0) < 1e-3
+
+
+def test_voltage_limit_caps_the_reference():
+    """A command beyond what the supply allows is scaled whole to the wheel-speed limit."""
+    params = _params('report', **{'controller.max_linear_velocity': 10.0})
+    scenario = Scenario('too fast', (0.0,), ((8.0, 0.0, 0.0),), 3.0)
+    record = run_lockstep(params, scenario)
+    top_wheel = 0.9 * 0.120382 * 24.0 / 0.0152953
+    expected = top_wheel * 0.028 / math.sqrt(0.5)
+    assert record.reference[-1, 0] == pytest.approx(expected, rel=1e-4)
+    assert record.twist[-1, 0] == pytest.approx(expected, rel=1e-3)
+
+
+def test_rigid_body_plant_is_tracked_too():
+    """The velocity-product term the controller does not model is rejected by feedback."""
+    params = _params('report')
+    rigid = _params('report', **{'plant.model': 'rigid_body'})
+    scenario = get_scenario('spin_drive')
+    report = analyse(run_lockstep(params, scenario, plant_params=rigid), scenario)
+    assert max(report.rms_error[:2]) < 0.02
+
+
+def test_lockstep_is_deterministic_with_noise():
+    """The same seed and configuration give the same run to the last digit."""
+    params = _params('report', **{'plant.encoder_noise_std': 0.5, 'plant.noise_seed': 7})
+    scenario = get_scenario('random', seed=3)
+    first = run_lockstep(params, scenario)
+    second = run_lockstep(params, scenario)
+    np.testing.assert_array_equal(first.twist, second.twist)
+    np.testing.assert_array_equal(first.currents, second.currents)
