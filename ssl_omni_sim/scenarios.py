@@ -127,7 +127,7 @@ def load_scenario_file(path: str) -> Scenario:
     times, twists = [], []
     for index, segment in enumerate(document['segments']):
         if not isinstance(segment, dict) or set(segment) != {'t', 'twist'}:
-            raise ScenarioError(f"scenario file {path}: segment {index} must have exactly "
+            raise ScenarioError(f'scenario file {path}: segment {index} must have exactly '
                                 "'t' and 'twist'")
         try:
             start = float(segment['t'])
