@@ -27,7 +27,7 @@ EXIT_USAGE = 2
 
 #: Modules that add a subcommand of their own: each has ``add_parser(commands)``, which
 #: registers its parser with ``set_defaults(handler=...)``. Imported only when used.
-TOOL_MODULES = ('ssl_omni_sim.envelope',)
+TOOL_MODULES = ('ssl_omni_sim.run', 'ssl_omni_sim.envelope',)
 
 #: (JSON key, description, unit) of every matrix ``ssl_omni model`` prints, in order.
 MODEL_QUANTITIES = (

@@ -8,17 +8,24 @@ keeps the time, publishes and reports. Topics (relative names, so they follow a 
   ``controller.use_stamped_cmd_vel``) and ``wheel_states`` (sensor_msgs/JointState, names
   ``wheel_1``..``wheel_n``, velocity in rad/s);
 - publishes ``wheel_current_commands`` (std_msgs/Float64MultiArray, amperes, wheel order) at
-  ``controller.rate_hz`` and ``diagnostics`` (diagnostic_msgs/DiagnosticArray) at 1 Hz.
+  ``controller.rate_hz``, ``reference_twist`` (geometry_msgs/TwistStamped, the limited
+  reference in ``base_link``) with each command, and ``diagnostics``
+  (diagnostic_msgs/DiagnosticArray) at 1 Hz.
+
+With ``controller.lockstep`` there is no control timer: each wheel_states message is answered
+once, when the cmd_vel stamped at its time has arrived, and both stamps are the time.
 """
 
 import collections
+import math
 import threading
 import time
 from typing import Optional
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Twist, TwistStamped
-from msg_adapters import (array_to_float64_multi_array, joint_state_to_arrays, MessageError,
+from msg_adapters import (array_to_float64_multi_array, array_to_twist_stamped,
+                          joint_state_to_arrays, MessageError, time_to_seconds,
                           twist_stamped_to_array, twist_to_array, wheel_joint_names)
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
@@ -32,6 +39,8 @@ from std_msgs.msg import Float64MultiArray
 
 #: Commands must be fresh: only the newest one matters, so keep one.
 COMMAND_QOS = QoSProfile(depth=1)
+#: In lockstep every message is answered: reliable, and room for the few in flight.
+LOCKSTEP_QOS = QoSProfile(depth=10)
 DIAGNOSTICS_PERIOD = 1.0
 WARN_THROTTLE = 1.0
 #: Control periods kept for the jitter figures (two seconds at 1 kHz).
@@ -56,24 +65,36 @@ class OmniControllerNode(Node):
         self._lock = threading.Lock()
         self._periods = collections.deque(maxlen=JITTER_WINDOW)
         self._last_wall = None
+        self._lockstep = params.controller.lockstep
+        self._pending_state_time: Optional[float] = None
+        self._answered_time = -math.inf
+        self._command_stamp = -math.inf
+        command_qos = LOCKSTEP_QOS if self._lockstep else COMMAND_QOS
+        # Wheel states stream at the plant's rate; a lost sample is replaced by the next one
+        # (in lockstep none may be lost).
+        state_qos = LOCKSTEP_QOS if self._lockstep else qos_profile_sensor_data
 
         # The control loop and its inputs share one group, so they never run concurrently even
         # under a multi-threaded executor; gains are designed in the parameter callback.
         control = MutuallyExclusiveCallbackGroup()
         if params.controller.use_stamped_cmd_vel:
             self.create_subscription(TwistStamped, 'cmd_vel', self._on_twist_stamped,
-                                     COMMAND_QOS, callback_group=control)
+                                     command_qos, callback_group=control)
         else:
-            self.create_subscription(Twist, 'cmd_vel', self._on_twist, COMMAND_QOS,
+            self.create_subscription(Twist, 'cmd_vel', self._on_twist, command_qos,
                                      callback_group=control)
-        # Wheel states stream at the plant's rate; a lost sample is replaced by the next one.
         self.create_subscription(JointState, 'wheel_states', self._on_wheel_states,
-                                 qos_profile_sensor_data, callback_group=control)
+                                 state_qos, callback_group=control)
         self._currents_publisher = self.create_publisher(Float64MultiArray,
-                                                         'wheel_current_commands', COMMAND_QOS)
+                                                         'wheel_current_commands', command_qos)
+        self._reference_publisher = None
+        if params.controller.publish_reference:
+            self._reference_publisher = self.create_publisher(TwistStamped, 'reference_twist',
+                                                              command_qos)
         self._diagnostics_publisher = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
-        self.create_timer(1.0 / params.controller.rate_hz, self._on_control_timer,
-                          callback_group=control)
+        if not self._lockstep:
+            self.create_timer(1.0 / params.controller.rate_hz, self._on_control_timer,
+                              callback_group=control)
         self.create_timer(DIAGNOSTICS_PERIOD, self._on_diagnostics_timer)
         self.get_logger().info(
             f'{params.controller.mode} control of {self._model.wheel_count} wheels at '
@@ -102,7 +123,17 @@ class OmniControllerNode(Node):
         self._take_twist(msg, twist_to_array)
 
     def _on_twist_stamped(self, msg: TwistStamped) -> None:
-        self._take_twist(msg, twist_stamped_to_array)
+        if not self._lockstep:
+            self._take_twist(msg, twist_stamped_to_array)
+            return
+        try:
+            stamp = time_to_seconds(msg.header.stamp)
+            self._controller.set_command(twist_stamped_to_array(msg), stamp)
+        except (MessageError, ValueError) as error:
+            self._reject(f'cmd_vel dropped: {error}')
+            return
+        self._command_stamp = max(self._command_stamp, stamp)
+        self._answer_state()
 
     def _take_twist(self, msg, convert) -> None:
         try:
@@ -113,21 +144,43 @@ class OmniControllerNode(Node):
     def _on_wheel_states(self, msg: JointState) -> None:
         try:
             _, velocities, _ = joint_state_to_arrays(msg, self._names)
-            self._controller.set_feedback(velocities, self._now())
+            stamp = time_to_seconds(msg.header.stamp) if self._lockstep else self._now()
+            if self._lockstep and stamp <= self._answered_time:
+                return  # a state the plant sent again while it waited: answered already
+            self._controller.set_feedback(velocities, stamp)
         except (MessageError, ValueError) as error:
             self._reject(f'wheel_states dropped: {error}')
+            return
+        if self._lockstep:
+            self._pending_state_time = stamp
+            self._answer_state()
+
+    def _answer_state(self) -> None:
+        # Lockstep: answer the waiting state once the command for its time is in.
+        time_now = self._pending_state_time
+        if time_now is None or self._command_stamp < time_now:
+            return
+        self._pending_state_time = None
+        self._answered_time = time_now
+        self._control_step(time_now)
 
     def _on_control_timer(self) -> None:
         wall = time.perf_counter()
         if self._last_wall is not None:
             self._periods.append(wall - self._last_wall)
         self._last_wall = wall
+        self._control_step(self._now())
+
+    def _control_step(self, time_now: float) -> None:
         with self._lock:
             setup, self._pending_setup = self._pending_setup, None
         if setup is not None:
             self._controller.apply(setup)
-        output = self._controller.step(self._now())
+        output = self._controller.step(time_now)
         self._currents_publisher.publish(array_to_float64_multi_array(output.currents))
+        if self._reference_publisher is not None:
+            self._reference_publisher.publish(
+                array_to_twist_stamped(output.reference.twist, time_now))
         self._window_steps += 1
         self._window_saturated += int(output.saturated)
 

@@ -153,6 +153,9 @@ PARAMETER_SPECS: Tuple[ParamSpec, ...] = (
           read_only=False),
     _spec('plant.noise_seed', INTEGER, 0, '', 'Seed of the encoder noise generator.',
           NON_NEGATIVE),
+    _spec('plant.lockstep', BOOL, False, '',
+          'Step only when a current command answers the last published state (for '
+          'deterministic closed-loop runs); the node then ignores real_time_factor.'),
     _spec('plant.command_timeout', DOUBLE, 0.1, 's',
           'No valid current command for this long means zero current (watchdog).', POSITIVE,
           read_only=False),
@@ -201,6 +204,12 @@ PARAMETER_SPECS: Tuple[ParamSpec, ...] = (
           'wheel_states older than this means zero current.', POSITIVE, read_only=False),
     _spec('controller.use_stamped_cmd_vel', BOOL, False, '',
           'Subscribe geometry_msgs/TwistStamped instead of Twist.'),
+    _spec('controller.publish_reference', BOOL, True, '',
+          'Publish the limited reference twist on reference_twist every control step.'),
+    _spec('controller.lockstep', BOOL, False, '',
+          'Answer each wheel_states message once, with the cmd_vel stamped at its time, '
+          'instead of running on a timer (deterministic closed-loop runs; needs '
+          'use_stamped_cmd_vel and message stamps in simulated time).'),
 )
 
 SPECS_BY_NAME: Dict[str, ParamSpec] = {spec.name: spec for spec in PARAMETER_SPECS}
@@ -257,6 +266,7 @@ class PlantParams:
     real_time_factor: float
     encoder_noise_std: float
     noise_seed: int
+    lockstep: bool
     command_timeout: float
 
 
@@ -297,6 +307,8 @@ class ControllerParams:
     cmd_vel_timeout: float
     feedback_timeout: float
     use_stamped_cmd_vel: bool
+    publish_reference: bool
+    lockstep: bool
 
 
 @dataclass(frozen=True)
@@ -425,6 +437,9 @@ def _controller_params(values: Mapping[str, Any], wheel_count: int) -> Controlle
     if bool(siso['kp']) != bool(siso['ki']):
         raise ConfigError('controller.siso.ki', 'must be given together with controller.siso.kp')
     top = _section(values, 'controller.')
+    if top['lockstep'] and not top['use_stamped_cmd_vel']:
+        raise ConfigError('controller.lockstep', 'needs controller.use_stamped_cmd_vel: true '
+                          '(each state is answered with the cmd_vel stamped at its time)')
     return ControllerParams(siso=SisoParams(**siso),
                             lqr=LqrParams(**_section(values, 'controller.lqr.')), **top)
 

@@ -11,6 +11,11 @@ clock (0: as fast as it can), and publishes that time on ``/clock``; every messa
   ``odom`` → ``base_link``, twist in ``base_link`` = r M⁺ ω_w) at ``plant.odom_rate_hz``, and
   ``/clock`` (rosgraph_msgs/Clock) every step;
 - serves ``~/reset`` (std_srvs/Trigger): back to rest at the origin.
+
+With ``plant.lockstep`` the plant steps once for each current command, the answer to the state
+it published last, so a controller in lockstep drives simulated time as fast as the round trip
+allows; until the first answer comes (the peers may still be discovering each other) it
+publishes its state again every :data:`LOCKSTEP_REPEAT` seconds.
 """
 
 import time
@@ -40,6 +45,10 @@ WARN_THROTTLE = 1.0
 MAX_CATCH_UP_STEPS = 20
 #: Wall-clock tick of the 'as fast as it can' mode (real_time_factor 0) [s].
 FREE_RUN_TICK = 1e-4
+#: In lockstep, the last state is sent again after this long without an answer [s].
+LOCKSTEP_REPEAT = 0.1
+#: In lockstep every message is answered: reliable, and room for the few in flight.
+LOCKSTEP_QOS = QoSProfile(depth=10)
 
 
 class OmniPlantNode(Node):
@@ -56,12 +65,19 @@ class OmniPlantNode(Node):
         self._last_rejection = ''
         self._pending_params: Optional[OmniParams] = None
 
+        self._lockstep = params.plant.lockstep
+        self._last_sample = None
+        self._waiting_since = time.monotonic()
         group = MutuallyExclusiveCallbackGroup()
         self.create_subscription(Float64MultiArray, 'wheel_current_commands',
-                                 self._on_currents, COMMAND_QOS, callback_group=group)
-        # Wheel states stream every step; the newest replaces a lost one.
-        self._states_publisher = self.create_publisher(JointState, 'wheel_states',
-                                                       qos_profile_sensor_data)
+                                 self._on_currents,
+                                 LOCKSTEP_QOS if self._lockstep else COMMAND_QOS,
+                                 callback_group=group)
+        # Wheel states stream every step; the newest replaces a lost one (in lockstep none
+        # may be lost).
+        self._states_publisher = self.create_publisher(
+            JointState, 'wheel_states',
+            LOCKSTEP_QOS if self._lockstep else qos_profile_sensor_data)
         self._odom_publisher = self.create_publisher(Odometry, 'odom', 10)
         self._clock_publisher = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
         self.create_service(Trigger, '~/reset', self._on_reset, callback_group=group)
@@ -70,6 +86,8 @@ class OmniPlantNode(Node):
         factor = params.plant.real_time_factor
         self._wall_period = self._plant.period / factor if factor > 0.0 else None
         tick = self._wall_period if self._wall_period is not None else FREE_RUN_TICK
+        if self._lockstep:
+            tick = LOCKSTEP_REPEAT
         self._wall_start = time.monotonic()
         self._timer = self.create_timer(tick, self._on_tick, callback_group=group,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -83,6 +101,11 @@ class OmniPlantNode(Node):
     def plant(self) -> OmniPlant:
         """Return the plant core (for tests and tools in the same process)."""
         return self._plant
+
+    @property
+    def last_sample(self):
+        """Return the last published :class:`~ssl_omni_sim.plant.PlantSample`."""
+        return self._last_sample
 
     @property
     def last_rejection(self) -> str:
@@ -99,6 +122,16 @@ class OmniPlantNode(Node):
         except (MessageError, PlantInputError) as error:
             self._last_rejection = f'wheel_current_commands dropped: {error}'
             self.get_logger().warning(self._last_rejection, throttle_duration_sec=WARN_THROTTLE)
+            return
+        if self._lockstep:
+            self._apply_pending_params()
+            self._step_and_publish()
+            self._waiting_since = time.monotonic()
+
+    def _apply_pending_params(self) -> None:
+        if self._pending_params is not None:
+            self._plant.update_params(self._pending_params)
+            self._pending_params = None
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
         sample = self._plant.reset()
@@ -108,9 +141,11 @@ class OmniPlantNode(Node):
         return response
 
     def _on_tick(self) -> None:
-        if self._pending_params is not None:
-            self._plant.update_params(self._pending_params)
-            self._pending_params = None
+        if self._lockstep:
+            if time.monotonic() - self._waiting_since >= LOCKSTEP_REPEAT:
+                self._publish(self._last_sample)
+            return
+        self._apply_pending_params()
         if self._wall_period is None:
             self._step_and_publish()
             return
@@ -124,10 +159,12 @@ class OmniPlantNode(Node):
             self._step_and_publish()
 
     def _step_and_publish(self) -> None:
-        self._publish(self._plant.step())
+        sample = self._plant.step()
         self._step_count += 1
+        self._publish(sample)
 
     def _publish(self, sample) -> None:
+        self._last_sample = sample
         stamp = seconds_to_time(sample.time)
         try:
             states = arrays_to_joint_state(self._names, sample.wheel_angles,

@@ -64,14 +64,20 @@ class RunReport:
         return asdict(self)
 
 
-def commanded_path(scenario: Scenario, period: float, steps: int) -> np.ndarray:
-    """Return the pose [x, y, psi] after ``steps`` periods of the commanded twist, exactly."""
+def commanded_path_points(scenario: Scenario, period: float, steps: int) -> np.ndarray:
+    """
+    Return the poses [x, y, psi] (shape (steps, 3)) the commanded twist itself gives.
+
+    Each period's twist is integrated exactly (the SE(2) arc), from the origin.
+    """
     pose = (0.0, 0.0, 0.0)
+    points = np.empty((steps, 3))
     for step in range(steps):
         twist = scenario.command_at(step * period)
         pose = se2.advance_pose(pose, twist[0] * period, twist[1] * period, twist[2] * period,
                                 twist, twist, period)
-    return np.array(pose)
+        points[step] = pose
+    return points
 
 
 def _crossing(time: np.ndarray, value: np.ndarray, level: float, rising: bool) -> float:
@@ -121,7 +127,7 @@ def _final_reference(record: RunRecord, time: float, axis: int) -> float:
 def analyse(record: RunRecord, scenario: Scenario) -> RunReport:
     """Return the report of ``record``, a run of ``scenario``."""
     error = record.twist - record.reference
-    target = commanded_path(scenario, record.period, record.time.size)
+    target = commanded_path_points(scenario, record.period, record.time.size)[-1]
     final = record.pose[-1]
     return RunReport(
         scenario=record.scenario, mode=record.mode,

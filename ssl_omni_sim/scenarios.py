@@ -71,8 +71,9 @@ def _step() -> Scenario:
 def _square() -> Scenario:
     speed, side = 1.0, 1.0
     leg = side / speed
-    twists = ((speed, 0.0, 0.0), (0.0, speed, 0.0), (-speed, 0.0, 0.0), (0.0, -speed, 0.0))
-    return Scenario('square', tuple(k * leg for k in range(4)), twists, 4 * leg + 0.5)
+    twists = ((speed, 0.0, 0.0), (0.0, speed, 0.0), (-speed, 0.0, 0.0), (0.0, -speed, 0.0),
+              (0.0, 0.0, 0.0))
+    return Scenario('square', tuple(k * leg for k in range(5)), twists, 4 * leg + 0.5)
 
 
 def _circle() -> Scenario:
