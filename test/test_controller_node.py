@@ -3,14 +3,13 @@
 import os
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import Twist
+from geometry_msgs.msg import Twist, TwistStamped
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
 from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
 from ros_helpers import executor_with, ros_context, spin_until
 from sensor_msgs.msg import JointState
 from ssl_omni_control.controller_node import OmniControllerNode
@@ -26,7 +25,7 @@ REPORT_CONFIG = os.path.join(ROOT, 'config', 'itandroids_ss.yaml')
 class Peer(Node):
     """A test node that plays the plant and the operator."""
 
-    def __init__(self, **kwargs):
+    def __init__(self, *, stamped=False, **kwargs):
         super().__init__('controller_test_peer', **kwargs)
         self.currents = []
         self.diagnostics = []
@@ -34,8 +33,8 @@ class Peer(Node):
                                  lambda msg: self.currents.append(list(msg.data)), 10)
         self.create_subscription(DiagnosticArray, 'diagnostics',
                                  lambda msg: self.diagnostics.append(msg), 10)
-        self.twist = self.create_publisher(Twist, 'cmd_vel', 1)
-        self.states = self.create_publisher(JointState, 'wheel_states', qos_profile_sensor_data)
+        self.twist = self.create_publisher(TwistStamped if stamped else Twist, 'cmd_vel', 10)
+        self.states = self.create_publisher(JointState, 'wheel_states', 10)
         self.set_parameters_client = self.create_client(SetParameters,
                                                         'omni_controller/set_parameters')
 
@@ -189,3 +188,61 @@ def test_integers_in_the_file_are_accepted(tmp_path):
             assert node.controller.params.motor.gear_ratio == 4.0
         finally:
             node.destroy_node()
+
+
+def test_stamped_cmd_vel_and_diagnostics_topic():
+    """TwistStamped on cmd_vel when configured; diagnostics arrive once a second."""
+    with ros_context() as context:
+        node = OmniControllerNode(context=context, cli_args=[
+            '--ros-args', '--params-file', REPORT_CONFIG,
+            '-p', 'controller.use_stamped_cmd_vel:=true'])
+        peer = Peer(context=context, stamped=True)
+        stamped = peer.twist
+        with executor_with(context, node, peer) as executor:
+            def feed():
+                peer.publish_states([0.0] * 4)
+                msg = TwistStamped()
+                msg.header.stamp = peer.get_clock().now().to_msg()
+                msg.twist.linear.y = 0.7
+                stamped.publish(msg)
+                return (len(peer.diagnostics) >= 1
+                        and np.any(np.abs(node.controller.command - [0.0, 0.7, 0.0]) < 1e-12))
+
+            assert spin_until(executor, feed, timeout=10.0)
+            status = peer.diagnostics[-1].status[0]
+            values = {item.key: item.value for item in status.values}
+            assert set(values) >= {'mode', 'achieved_rate_hz', 'saturated_fraction',
+                                   'cmd_vel_timeouts', 'feedback_timeouts', 'last_rejection',
+                                   'period_jitter_p50_us', 'period_jitter_p99_us'}
+            assert float(values['achieved_rate_hz']) > 100.0
+
+
+def test_lockstep_answers_each_state_once():
+    """In lockstep the controller answers a state when the cmd_vel for its time is in."""
+    with ros_context() as context:
+        node = OmniControllerNode(context=context, cli_args=[
+            '--ros-args', '--params-file', REPORT_CONFIG,
+            '-p', 'controller.use_stamped_cmd_vel:=true', '-p', 'controller.lockstep:=true'])
+        peer = Peer(context=context, stamped=True)
+        stamped, state = peer.twist, peer.states
+        with executor_with(context, node, peer) as executor:
+            def send_state(nanoseconds):
+                msg = JointState(name=[f'wheel_{i}' for i in range(1, 5)],
+                                 position=[0.0] * 4, velocity=[0.0] * 4)
+                msg.header.stamp.nanosec = nanoseconds
+                state.publish(msg)
+
+            assert spin_until(executor, lambda: peer.count_subscribers('wheel_states') > 0
+                              and peer.count_subscribers('cmd_vel') > 0)
+            send_state(1_000_000)
+            spin_until(executor, lambda: False, timeout=0.3)
+            assert peer.currents == []  # no cmd_vel for t = 1 ms yet: it waits
+            msg = TwistStamped()
+            msg.header.stamp.nanosec = 1_000_000
+            msg.twist.linear.x = 1.0
+            stamped.publish(msg)
+            assert spin_until(executor, lambda: len(peer.currents) == 1)
+            send_state(1_000_000)  # the same state again: answered already
+            spin_until(executor, lambda: False, timeout=0.3)
+            assert len(peer.currents) == 1
+            assert np.sign(peer.currents[0]).tolist() == [-1.0, -1.0, 1.0, 1.0]
