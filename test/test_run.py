@@ -1,0 +1,116 @@
+"""``ssl_omni run`` end to end: the nodes over DDS in lockstep, against the headless run."""
+
+import json
+import os
+import subprocess
+import sys
+
+from matplotlib.image import imread
+from mcap_ros2.reader import read_ros2_messages
+from model_fixtures import default_flat
+import numpy as np
+import pytest
+from ssl_omni_control.params import params_from_flat
+from ssl_omni_sim.lockstep import run_lockstep
+from ssl_omni_sim.report import analyse
+from ssl_omni_sim.scenarios import load_scenario_file
+
+pytestmark = pytest.mark.ros
+
+ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
+REPORT_CONFIG = os.path.join(ROOT, 'config', 'itandroids_ss.yaml')
+SCENARIO = """\
+duration: 0.6
+segments:
+  - {t: 0.0, twist: [0.8, 0.3, 0.0]}
+  - {t: 0.3, twist: [0.0, 0.0, 3.0]}
+"""
+
+
+def _run(*arguments):
+    return subprocess.run([sys.executable, '-m', 'ssl_omni_control.cli', 'run', *arguments],
+                          capture_output=True, text=True, timeout=240, cwd=ROOT)
+
+
+@pytest.fixture(scope='module')
+def runs(tmp_path_factory):
+    """Run the short scenario twice over DDS, once with a plot and a recording."""
+    folder = tmp_path_factory.mktemp('run')
+    scenario = folder / 'short.yaml'
+    scenario.write_text(SCENARIO)
+    first = _run('--config', REPORT_CONFIG, '--scenario', str(scenario), '--json',
+                 '--plot', str(folder / 'run.png'), '--record', str(folder / 'run.mcap'))
+    second = _run('--config', REPORT_CONFIG, '--scenario', str(scenario), '--json')
+    return folder, scenario, first, second
+
+
+def test_report_equals_the_headless_run(runs):
+    """Every figure of the DDS run equals the headless lockstep run of the same classes."""
+    _, scenario_path, first, _ = runs
+    assert first.returncode == 0, first.stderr
+    report = json.loads(first.stdout)
+    scenario = load_scenario_file(str(scenario_path))
+    headless = analyse(run_lockstep(params_from_flat(default_flat()), scenario,
+                                    command_rate_hz=1000.0), scenario).as_dict()
+    assert set(report) == set(headless)
+    for key in ('rms_error', 'peak_error', 'peak_current', 'rms_current', 'copper_loss',
+                'saturated_fraction', 'null_space_rms', 'final_position_error',
+                'final_heading_error'):
+        np.testing.assert_allclose(report[key], headless[key], rtol=1e-9, atol=1e-12,
+                                   err_msg=key)
+    assert [step['axis'] for step in report['steps']] == \
+        [step['axis'] for step in headless['steps']]
+
+
+def test_deterministic_to_the_last_digit(runs):
+    """Two runs of the same configuration print the same report."""
+    _, _, first, second = runs
+    assert second.returncode == 0, second.stderr
+    assert first.stdout == second.stdout
+
+
+def test_plot_is_a_png(runs):
+    """--plot writes a readable PNG."""
+    folder = runs[0]
+    image = imread(str(folder / 'run.png'))
+    assert image.shape[0] > 400 and image.shape[1] > 600
+
+
+def test_recording_opens_with_an_independent_reader(runs):
+    """--record writes MCAP that mcap-ros2's reader decodes, every topic, every step."""
+    folder = runs[0]
+    counts = {}
+    with open(folder / 'run.mcap', 'rb') as stream:
+        for message in read_ros2_messages(stream):
+            counts[message.channel.topic] = counts.get(message.channel.topic, 0) + 1
+            if message.channel.topic == '/odom':
+                assert message.ros_msg.child_frame_id == 'base_link'
+    steps = 600
+    assert counts['/cmd_vel'] == steps
+    assert counts['/wheel_current_commands'] == steps
+    assert counts['/reference_twist'] == steps
+    assert counts['/clock'] >= steps + 1
+    assert counts['/wheel_states'] >= steps + 1
+    assert counts['/odom'] >= steps + 1
+
+
+@pytest.mark.parametrize('arguments, message', [
+    (('--scenario', 'zigzag'), "unknown scenario 'zigzag'"),
+    (('--scenario', 'step', '--plot', '/nonexistent/folder/x.png'), 'writable folder'),
+    (('--scenario', 'step', '--record', '/nonexistent/x.mcap'), 'writable folder'),
+])
+def test_bad_input_exit_2_before_work(arguments, message):
+    """An unknown scenario or an unwritable output: exit 2, one line, nothing started."""
+    result = _run('--config', REPORT_CONFIG, *arguments)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], result.stderr
+
+
+def test_malformed_scenario_file(tmp_path):
+    """A scenario file with a bad segment is named with the problem."""
+    path = tmp_path / 'bad.yaml'
+    path.write_text('segments:\n  - {t: 0.0, twist: [1.0, 0.0]}\n')
+    result = _run('--config', REPORT_CONFIG, '--scenario', str(path))
+    assert result.returncode == 2
+    assert 'twist needs 3 numbers' in result.stderr
