@@ -2,8 +2,8 @@
 Timed body-twist commands (cmd_vel scenarios) for closed-loop runs.
 
 A scenario is a list of segments, each a body twist [v, v_n, omega] (REP-103, base_link)
-held from its start time to the next segment's; after the last, the command is zero until
-``duration``. Built in: ``step``, ``square``, ``circle``, ``spin_drive``, ``random``. A YAML
+held from its start time to the next segment's start or to ``duration``; the built-ins end
+with a stop. Built in: ``step``, ``square``, ``circle``, ``spin_drive``, ``random``. A YAML
 file gives the same structure::
 
     duration: 4.0                  # optional: default last segment start + 1 s
@@ -77,7 +77,9 @@ def _square() -> Scenario:
 
 
 def _circle() -> Scenario:
-    return Scenario('circle', (0.0,), ((1.0, 0.0, 2.0),), 2.0 * math.pi / 2.0 + 0.5)
+    # One full turn of a 0.5 m radius circle at 1 m/s, then stop.
+    turn = 2.0 * math.pi / 2.0
+    return Scenario('circle', (0.0, turn), ((1.0, 0.0, 2.0), (0.0, 0.0, 0.0)), turn + 0.5)
 
 
 def _spin_drive() -> Scenario:
@@ -87,7 +89,7 @@ def _spin_drive() -> Scenario:
     spin = 3.0
     times = tuple(0.01 * k for k in range(300))
     twists = tuple((math.cos(spin * t), -math.sin(spin * t), spin) for t in times)
-    return Scenario('spin_drive', times, twists, 3.5)
+    return Scenario('spin_drive', times + (3.0,), twists + ((0.0, 0.0, 0.0),), 3.5)
 
 
 def random_scenario(seed: int = 0, *, segments: int = 8, hold: float = 0.4) -> Scenario:
@@ -99,7 +101,8 @@ def random_scenario(seed: int = 0, *, segments: int = 8, hold: float = 0.4) -> S
         speed = generator.uniform(0.0, 2.0)
         twists.append((speed * math.cos(heading), speed * math.sin(heading),
                        float(generator.uniform(-6.0, 6.0))))
-    times = tuple(hold * k for k in range(segments))
+    twists.append((0.0, 0.0, 0.0))
+    times = tuple(hold * k for k in range(segments + 1))
     return Scenario(f'random(seed={seed})', times, tuple(twists), segments * hold + 0.5)
 
 
