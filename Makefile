@@ -32,7 +32,7 @@ test: $(STAMP)
 
 demo: $(STAMP)
 	mkdir -p $(ROS_LOG_DIR)
-	$(BIN)/ssl_omni model --config $(CONFIG)
+	$(BIN)/ssl_omni run --config $(CONFIG) --scenario step --plot demo_run.png
 
 bench: $(STAMP)
 	mkdir -p $(ROS_LOG_DIR)
