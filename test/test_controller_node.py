@@ -191,7 +191,7 @@ def test_integers_in_the_file_are_accepted(tmp_path):
 
 
 def test_stamped_cmd_vel_and_diagnostics_topic():
-    """TwistStamped on cmd_vel when configured; diagnostics arrive once a second."""
+    """Take TwistStamped on cmd_vel when configured; publish diagnostics once a second."""
     with ros_context() as context:
         node = OmniControllerNode(context=context, cli_args=[
             '--ros-args', '--params-file', REPORT_CONFIG,
