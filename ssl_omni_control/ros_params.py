@@ -13,7 +13,8 @@ import sys
 import threading
 from typing import Any, Callable, Dict, Iterable, List, Optional
 
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from rcl_interfaces.msg import (FloatingPointRange, ParameterDescriptor, ParameterType,
+                                SetParametersResult)
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -21,8 +22,9 @@ from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
 from ssl_omni_control.params import (BOOL, check_names, ConfigError, DOUBLE, DOUBLE_ARRAY,
-                                     INTEGER, OmniParams, PARAMETER_SPECS, params_from_flat,
-                                     ParamSpec, STRING)
+                                     EFFICIENCY, INTEGER, NON_NEGATIVE, OmniParams,
+                                     PARAMETER_SPECS, params_from_flat, ParamSpec, POSITIVE,
+                                     STRING)
 
 EXIT_CONFIG = 2
 
@@ -42,14 +44,28 @@ _PARAMETER_TYPES = {
 }
 
 
+#: The closed ranges ROS can show for the schema's rules (the rules themselves may be open at
+#: an end, as > 0: the validator enforces them exactly, the range is what tools display).
+_RANGES = {
+    POSITIVE: (0.0, float('inf')),
+    NON_NEGATIVE: (0.0, float('inf')),
+    EFFICIENCY: (0.0, 1.0),
+}
+
+
 def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
     unit = f' [{spec.unit}]' if spec.unit else ''
     constraints = spec.rule.text if spec.kind in (DOUBLE, DOUBLE_ARRAY, INTEGER) else ''
     if spec.choices:
         constraints = 'one of ' + ', '.join(spec.choices)
-    return ParameterDescriptor(name=spec.name, type=_ROS_TYPES[spec.kind],
-                               description=spec.description + unit,
-                               additional_constraints=constraints, read_only=spec.read_only)
+    descriptor = ParameterDescriptor(name=spec.name, type=_ROS_TYPES[spec.kind],
+                                     description=spec.description + unit,
+                                     additional_constraints=constraints,
+                                     read_only=spec.read_only)
+    if spec.kind == DOUBLE and spec.rule in _RANGES:
+        low, high = _RANGES[spec.rule]
+        descriptor.floating_point_range = [FloatingPointRange(from_value=low, to_value=high)]
+    return descriptor
 
 
 def _as_declared_type(spec: ParamSpec, parameter: Parameter) -> Parameter:
@@ -99,6 +115,11 @@ class NodeParameters:
         self._specs = {spec.name: spec for spec in specs}
         self._on_change = on_change
         self._coerce_overrides()
+        # Validate what the file and the command line give before declaring anything, so a
+        # bad value is reported by our rule, in one line, not by a declaration exception.
+        overrides = getattr(node, '_parameter_overrides', {})
+        params_from_flat({name: _plain(parameter.value) for name, parameter in overrides.items()
+                          if name in self._specs})
         self._flat: Dict[str, Any] = {}
         for spec in self._specs.values():
             if spec.required or spec.default == []:

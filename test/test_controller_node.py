@@ -140,9 +140,13 @@ def test_live_retune_accepts_valid_and_rejects_invalid(running):
         node.controller.setup.gains.proportional, before))
     assert node.get_parameter('controller.lqr.r_current').value == 0.5
 
-    result = _set(executor, peer, 'controller.lqr.q_integral', -1.0)
+    result = _set(executor, peer, 'controller.lqr.q_integral', 0.0)
     assert not result.successful
-    assert "parameter 'controller.lqr.q_integral' must be > 0" in result.reason
+    assert result.reason == "parameter 'controller.lqr.q_integral' must be > 0 (got 0.0)"
+    assert node.get_parameter('controller.lqr.q_integral').value == 500.0
+    # Outside the declared range, rclpy itself refuses it, naming the range.
+    result = _set(executor, peer, 'controller.lqr.q_integral', -1.0)
+    assert not result.successful and 'out of range' in result.reason
     assert node.get_parameter('controller.lqr.q_integral').value == 500.0
 
     result = _set(executor, peer, 'controller.mode', 'pid')
