@@ -27,7 +27,8 @@ EXIT_USAGE = 2
 
 #: Modules that add a subcommand of their own: each has ``add_parser(commands)``, which
 #: registers its parser with ``set_defaults(handler=...)``. Imported only when used.
-TOOL_MODULES = ('ssl_omni_sim.run', 'ssl_omni_sim.envelope',)
+TOOL_MODULES = ('ssl_omni_sim.run', 'ssl_omni_sim.envelope', 'ssl_omni_sim.compare',
+                'ssl_omni_sim.sweep')
 
 #: (JSON key, description, unit) of every matrix ``ssl_omni model`` prints, in order.
 MODEL_QUANTITIES = (
@@ -180,11 +181,14 @@ def _print_gains(gains, params) -> None:
     print(f'Discrete LQR with integral action at {rate:g} Hz; {details["sign_convention"]}')
     print('K_speed [A*s/rad]'), print(_matrix_text(details['K_speed']))
     print('K_integral [A/rad]'), print(_matrix_text(details['K_integral']))
+    if details['delay_steps']:
+        print(f"K_delay [1] on the last {details['delay_steps']} commands (newest first)")
+        print(_matrix_text(details['K_delay']))
     count = len(details['K_speed'])
     print('Design model A_aug (states: ' + ', '.join(details['states']) + ')')
     print(_matrix_text(details['A']))
-    print('B_aug [rad/s per A; 0]')
-    print(_matrix_text(np.array(details['B'])[:count]))
+    print('B_aug')
+    print(_matrix_text(details['B']))
     lqr = params.controller.lqr
     print(f'Q = diag({lqr.q_speed:g} x {count}, {lqr.q_integral:g} x {count}),  '
           f'R = {lqr.r_current:g} I')

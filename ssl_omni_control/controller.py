@@ -105,6 +105,7 @@ class OmniController:
         self._feedback_time = -math.inf
         self._feedback_lost = True
         self._integral = np.zeros(self._count)
+        self._history = np.zeros(setup.gains.delay.shape[1])
         self._zero_output = np.zeros(self._count)
         self.steps = 0
         self.saturated_steps = 0
@@ -124,6 +125,10 @@ class OmniController:
         self._reference_gain = np.hstack((reference_gain, acceleration_gain))
         self._proportional = gains.proportional
         self._integral_gain = gains.integral
+        self._delay_gain = gains.delay if gains.delay.shape[1] else None
+        if getattr(self, '_history', None) is None or \
+                self._history.shape[0] != gains.delay.shape[1]:
+            self._history = np.zeros(gains.delay.shape[1])
         self._period = gains.period
         controller = setup.params.controller
         self._cmd_vel_timeout = controller.cmd_vel_timeout
@@ -181,12 +186,13 @@ class OmniController:
         self._feedback_time = float(time)
 
     def reset(self) -> None:
-        """Forget commands, feedback, reference and integrators."""
+        """Forget commands, feedback, reference, integrators and past outputs."""
         self._command = (0.0, 0.0, 0.0)
         self._command_time = -math.inf
         self._feedback_time = -math.inf
         self._feedback_lost = True
         self._integral = np.zeros(self._count)
+        self._history = np.zeros_like(self._history)
         self._shaper.reset()
 
     def _command_is_fresh(self, time: float) -> bool:
@@ -209,14 +215,18 @@ class OmniController:
             self._feedback_lost = True
             reference, _ = self._reference(self._shaper.step_twist((0.0, 0.0, 0.0),
                                                                    self._period))
+            self._remember(self._zero_output)
             return ControlOutput(self._zero_output.copy(), reference, False, False, fresh)
         if self._feedback_lost:
             self._feedback_lost = False
             self._integral = np.zeros(self._count)
+            self._history = np.zeros_like(self._history)
             self._shaper.reset(self.model.body_twist(self._feedback))
         reference, wheels = self._reference(self._shaper.step_twist(target, self._period))
         currents = (self._reference_gain @ wheels - self._proportional @ self._feedback
                     + self._integral_gain @ self._integral)
+        if self._delay_gain is not None:
+            currents -= self._delay_gain @ self._history
         largest = max(currents.max(), -currents.min())
         saturated = largest > self._max_current
         if saturated:
@@ -224,7 +234,16 @@ class OmniController:
             self.saturated_steps += 1
         else:
             self._integral += self._period * (reference.wheel_speeds - self._feedback)
+        self._remember(currents)
         return ControlOutput(currents, reference, saturated, True, fresh)
+
+    def _remember(self, currents: np.ndarray) -> None:
+        """Shift the commands still on their way to the motors (the delay states)."""
+        history = self._history
+        if history.shape[0]:
+            count = self._count
+            history[count:] = history[:-count]
+            history[:count] = currents
 
     def _reference(self, twist_and_rate) -> Tuple[WheelReference, np.ndarray]:
         """Return the reference sample and its wheel terms [omega_ref; omega_ref'] (eq. 6)."""

@@ -197,6 +197,10 @@ PARAMETER_SPECS: Tuple[ParamSpec, ...] = (
           'LQR weight on the integral of the wheel speed error.', POSITIVE, read_only=False),
     _spec('controller.lqr.r_current', DOUBLE, 0.05, '1/A^2', 'LQR weight on the current.',
           POSITIVE, read_only=False),
+    _spec('controller.lqr.delay_steps', INTEGER, 2, 'control periods',
+          'Loop delay (command out to feedback in, beyond the sample itself) the LQR design '
+          'compensates: 0 for a loop closed in one step, 2 or more over a network.',
+          NON_NEGATIVE, read_only=False),
     _spec('controller.cmd_vel_timeout', DOUBLE, 0.5, 's',
           'A cmd_vel older than this brings the reference to zero; 0 disables.', NON_NEGATIVE,
           read_only=False),
@@ -288,6 +292,7 @@ class LqrParams:
     q_speed: float
     q_integral: float
     r_current: float
+    delay_steps: int
 
 
 @dataclass(frozen=True)
@@ -436,6 +441,9 @@ def _controller_params(values: Mapping[str, Any], wheel_count: int) -> Controlle
         siso[gain] = tuple(given * wheel_count if len(given) == 1 else given)
     if bool(siso['kp']) != bool(siso['ki']):
         raise ConfigError('controller.siso.ki', 'must be given together with controller.siso.kp')
+    if values['controller.lqr.delay_steps'] > 20:
+        raise ConfigError('controller.lqr.delay_steps', 'must be <= 20',
+                          values['controller.lqr.delay_steps'])
     top = _section(values, 'controller.')
     if top['lockstep'] and not top['use_stamped_cmd_vel']:
         raise ConfigError('controller.lockstep', 'needs controller.use_stamped_cmd_vel: true '

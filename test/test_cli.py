@@ -135,7 +135,7 @@ def test_gains_json_lqr_checks_against_an_independent_riccati_solution():
     gain = np.linalg.solve(r + b.T @ riccati @ b, b.T @ riccati @ a)
     assert_allclose(design['K'], gain, rtol=1e-8, atol=1e-10)
     assert design['states'][:2] == ['speed_error_1', 'speed_error_2']
-    assert len(design['states']) == 8
+    assert len(design['states']) == 8 + 4 * design['delay_steps']
     assert max(design['closed_loop_poles']['magnitude']) < 1.0
 
 

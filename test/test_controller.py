@@ -33,29 +33,63 @@ def make(**overrides):
     return params, OmniModel(params)
 
 
-@pytest.mark.parametrize('layout', sorted(LAYOUTS))
-def test_lqr_gain_against_python_control(layout):
-    """K equals python-control's dlqr on a design model rebuilt here from eq. (21)."""
-    params, model = make(**LAYOUTS[layout])
-    gains = design_loop(params, model)
+def _design_model(model, delay):
+    """Build the delay-augmented design model here, from eq. (21) and expm alone."""
     count = model.wheel_count
     a = -np.linalg.solve(model.H_j, model.C_j)
     b = model.k_j * np.linalg.inv(model.H_j)
     block = expm(np.block([[a, b], [np.zeros((count, 2 * count))]]) * PERIOD)
-    a_aug = np.block([[block[:count, :count], np.zeros((count, count))],
-                      [-PERIOD * np.eye(count), np.eye(count)]])
-    b_aug = np.vstack((block[:count, count:], np.zeros((count, count))))
+    a_d, b_d = block[:count, :count], block[:count, count:]
+    size = (2 + delay) * count
+    a_aug, b_aug = np.zeros((size, size)), np.zeros((size, count))
+    a_aug[:count, :count] = a_d
+    a_aug[count:2 * count, :count] = -PERIOD * np.eye(count)
+    a_aug[count:2 * count, count:2 * count] = np.eye(count)
+    if delay == 0:
+        b_aug[:count] = b_d
+    else:
+        # The plant gets the command of `delay` periods ago; the newest enters the register.
+        a_aug[:count, size - count:] = b_d
+        b_aug[2 * count:3 * count] = np.eye(count)
+        for slot in range(1, delay):
+            a_aug[(2 + slot) * count:(3 + slot) * count,
+                  (1 + slot) * count:(2 + slot) * count] = np.eye(count)
+    return a_aug, b_aug
+
+
+@pytest.mark.parametrize('delay', [0, 2])
+@pytest.mark.parametrize('layout', sorted(LAYOUTS))
+def test_lqr_gain_against_python_control(layout, delay):
+    """K equals python-control's dlqr on a design model rebuilt here from eq. (21)."""
+    params, model = make(**LAYOUTS[layout], **{'controller.lqr.delay_steps': delay})
+    gains = design_loop(params, model)
+    count = model.wheel_count
+    a_aug, b_aug = _design_model(model, delay)
     lqr = params.controller.lqr
-    q = np.diag([lqr.q_speed] * count + [lqr.q_integral] * count)
+    q = np.diag([lqr.q_speed] * count + [lqr.q_integral] * count + [0.0] * (delay * count))
     r = lqr.r_current * np.eye(count)
     oracle, _, poles = control.dlqr(a_aug, b_aug, q, r)
-    assert_allclose(np.hstack((gains.proportional, -gains.integral)), oracle, rtol=1e-7,
-                    atol=1e-9)
+    assert_allclose(np.hstack((gains.proportional, -gains.integral, gains.delay)), oracle,
+                    rtol=1e-7, atol=1e-9)
     assert_allclose(gains.details['K'], oracle, rtol=1e-7, atol=1e-9)
     assert_allclose(gains.details['A'], a_aug, rtol=1e-10, atol=1e-14)
     assert np.all(np.abs(poles) < 1.0)
+    # The delay states add poles at the origin, known only to about 1e-8.
     assert_allclose(sorted(gains.details['closed_loop_poles']['magnitude']),
-                    sorted(np.abs(poles)), rtol=1e-8)
+                    sorted(np.abs(poles)), rtol=1e-8, atol=1e-6)
+
+
+def test_delay_compensation_keeps_the_loop_stable_over_a_network():
+    """A design for 2 periods of delay is stable from 0 to 4; one without it is not at 4."""
+    from ssl_omni_control.loop import closed_loop_poles
+    params, model = make(**{'controller.lqr.delay_steps': 2})
+    compensated = design_loop(params, model)
+    for plant_delay in range(5):
+        assert max(np.abs(closed_loop_poles(model, compensated, plant_delay))) < 1.0
+    params, model = make(**{'controller.lqr.delay_steps': 0})
+    naive = design_loop(params, model)
+    assert max(np.abs(closed_loop_poles(model, naive, 0))) < 1.0
+    assert max(np.abs(closed_loop_poles(model, naive, 4))) > 1.0
 
 
 @pytest.mark.parametrize('mode', ['lqr', 'siso'])
