@@ -12,7 +12,7 @@ import platform
 import sys
 import time
 
-BENCHMARKS = ('bench_core',)
+BENCHMARKS = ('bench_core', 'bench_lockstep', 'bench_plant', 'bench_nodes', 'bench_sweep')
 
 
 def main(argv=None) -> int:
