@@ -32,7 +32,8 @@ Integration
       Gramians). A rigorous bound on how far omega can move within the step,
       ``|omega(t) - omega_0|∞ <= |omega'(0)|∞ t φ1(‖A‖∞ t)`` (as ``omega'(t) = e^{At}
       omega'(0)``), proves for almost every step that no wheel can change mode; then the
-      step is two matrix-vector products of precomputed maps.
+      step is two matrix-vector products of precomputed maps of ``[omega; theta; u; 1]``,
+      one set per mode, and float arithmetic on the few scalars (pose, bound).
     * Otherwise the end state and the derivatives at both ends give a cubic Hermite
       interpolant of each wheel's distance to its mode boundary. If it (or the end state)
       leaves the mode, the first crossing is located on the exact solution (modal closed form
@@ -89,6 +90,7 @@ _BOUNDARY_TOLERANCE = 1e-12
 _TIME_TOLERANCE = 4.0 * np.finfo(float).eps
 
 _CURRENT, _VOLTAGE_HIGH, _VOLTAGE_LOW = 0, 1, -1
+_FLOAT64 = np.dtype(np.float64)
 _maximum = np.maximum.reduce
 _all = np.logical_and.reduce
 
@@ -164,6 +166,44 @@ class PlantSample(NamedTuple):
     kinetic_energy: float
 
 
+class _Blocks(NamedTuple):
+    """
+    Where the outputs of the fast seed step are (see :meth:`OmniPlant._fast_step`).
+
+    The step writes ``[pose; rows @ z]`` (rows of :meth:`OmniPlant._readout`) into one
+    buffer. ``exported`` and ``scalars`` slice the buffer: the sample's arrays are views of
+    one read-only copy of ``exported`` (the next eight fields slice that copy); ``scalars``
+    (twist(h) to ``P omega(h)``) is read as floats, indexed by the last five fields.
+    """
+
+    exported: slice
+    scalars: slice
+    pose: slice
+    speeds: slice
+    angles: slice
+    state: slice
+    applied: slice
+    voltages: slice
+    commanded: slice
+    twist: slice
+    twist_end: slice
+    twist_integral: slice
+    rates: slice
+    violations: slice
+    null: slice
+
+
+def _readout_blocks(n: int) -> _Blocks:
+    """Return the blocks of the fast seed step of n wheels."""
+    return _Blocks(exported=slice(0, 5 * n + 6), scalars=slice(5 * n + 3, 10 * n + 9),
+                   pose=slice(0, 3), speeds=slice(3, n + 3), angles=slice(n + 3, 2 * n + 3),
+                   state=slice(3, 2 * n + 3), applied=slice(2 * n + 3, 3 * n + 3),
+                   voltages=slice(3 * n + 3, 4 * n + 3), commanded=slice(4 * n + 3, 5 * n + 3),
+                   twist=slice(5 * n + 3, 5 * n + 6), twist_end=slice(0, 3),
+                   twist_integral=slice(3, 6), rates=slice(6, 2 * n + 6),
+                   violations=slice(2 * n + 6, 4 * n + 6), null=slice(4 * n + 6, 5 * n + 6))
+
+
 def _read_only(array: np.ndarray) -> np.ndarray:
     array.setflags(write=False)
     return array
@@ -191,12 +231,16 @@ def _as_vector(value, length: int, name: str) -> np.ndarray:
         raise PlantInputError(f'{name} must have shape ({length},), one value per wheel or '
                               f'coordinate, got shape {array.shape}')
     array = array.astype(float, copy=False)
-    finite = np.isfinite(array)
-    if not _all(finite):
-        bad = np.flatnonzero(~finite)
-        raise PlantInputError(f'{name} must be finite, got {array[bad].tolist()} at index '
-                              f'{bad.tolist()}')
+    if not _all(np.isfinite(array)):
+        raise _not_finite(array, name)
     return array
+
+
+def _not_finite(array: np.ndarray, name: str) -> PlantInputError:
+    """Return the error for a float vector ``array`` with a NaN or an infinity."""
+    bad = np.flatnonzero(~np.isfinite(array))
+    return PlantInputError(f'{name} must be finite, got {array[bad].tolist()} at index '
+                           f'{bad.tolist()}')
 
 
 def _phi_series(order: int) -> np.ndarray:
@@ -279,6 +323,8 @@ class _Mode:
         self._plant = plant
         self._cache: Dict[float, dict] = {}
         self._modal: Optional[Tuple[np.ndarray, ...]] = None
+        #: (map, reach) of a full seed step, built on first use by OmniPlant._readout.
+        self.readout: Optional[Tuple[np.ndarray, float]] = None
 
     def _power_weights(self, plant: 'OmniPlant') -> np.ndarray:
         """
@@ -449,11 +495,24 @@ class OmniPlant:
         self._modes: Dict[Tuple[int, ...], _Mode] = {}
         self._all_current = self._mode((_CURRENT,) * n)
         self._zeros = _read_only(np.zeros(n))
+        self._no_command = [0.0] * n
         self._no_limits = _read_only(np.zeros(n, dtype=bool))
-        self._stimulus = np.empty(2 * n)
-        self._all_current_readout = self._readout(self._all_current)
-        self._idle = self._drive(self._zeros)
+        self._shape = (n,)
+        # z = [omega; theta; u; 1] of the fast seed step (the 1 carries the ±V_s / R of
+        # saturated wheels), loaded through two views.
+        self._z = np.zeros(3 * n + 1)
+        self._z[3 * n] = 1.0
+        self._z_state, self._z_input = self._z[:2 * n], self._z[2 * n:3 * n]
+        # The buffer of the fast seed step: [pose; rows @ z] (see _Blocks), and its views.
+        self._blocks = blocks = _readout_blocks(n)
+        buffer = np.empty(3 + 10 * n + 6 + 4 * (3 * n + 1))
+        self._buffer_pose, self._buffer_rows = buffer[:3], buffer[3:]
+        self._buffer_exported = buffer[blocks.exported]
+        self._buffer_scalars = buffer[blocks.scalars]
+        self._buffer_quadratic = buffer[blocks.scalars.stop:].reshape(4, 3 * n + 1)
         self._last_mode = self._all_current
+        if not self._rigid:
+            self._readout(self._all_current)        # the usual mode, ready for the first step
 
     def update_params(self, params: OmniParams) -> None:
         """
@@ -481,8 +540,7 @@ class OmniPlant:
         model = OmniModel(params)
         self._configure(params, model, self._max_substep)
         if self._command is not None:
-            requested = self._command['requested']
-            self._command = self._drive(self._clamp(requested), requested)
+            self._command = self._clamp(self._requested)
 
     # -- public state --------------------------------------------------------------------
 
@@ -547,13 +605,24 @@ class OmniPlant:
             its watchdog timer is not refreshed.
 
         """
-        values = _as_vector(currents, self._count, 'currents')
-        self._command = self._drive(self._clamp(values), values)
+        if (type(currents) is np.ndarray and currents.dtype is _FLOAT64
+                and currents.shape == self._shape):
+            # The usual caller (the controller) passes a float64 vector of the right shape:
+            # only its finiteness is left to check, on the floats.
+            values = currents.tolist()
+            if not all(map(math.isfinite, values)):
+                raise _not_finite(currents, 'currents')
+        else:
+            values = _as_vector(currents, self._count, 'currents').tolist()
+        self._command = self._clamp(values)
+        self._requested = values
         self._command_step = self._step_index
 
-    def _clamp(self, currents: np.ndarray) -> np.ndarray:
-        clamped = np.maximum(currents, -self._max_current)
-        return _read_only(np.minimum(clamped, self._max_current, out=clamped))
+    def _clamp(self, values: List[float]) -> List[float]:
+        """Return finite ``values`` [A] clamped to ``±motor.max_current``."""
+        high = self._max_current
+        low = -high
+        return [low if value < low else high if value > high else value for value in values]
 
     def reset(self, *, wheel_speeds: Optional[Sequence[float]] = None,
               twist: Optional[Sequence[float]] = None,
@@ -601,8 +670,7 @@ class OmniPlant:
         angles = np.zeros(n) if wheel_angles is None else np.array(
             _as_vector(wheel_angles, n, 'wheel_angles'))
         start = np.zeros(3) if pose is None else _as_vector(pose, 3, 'pose')
-        self._speeds = _read_only(speeds)
-        self._angles = _read_only(angles)
+        self._set_state(speeds, angles)
         self._pose = (float(start[0]), float(start[1]), se2.wrap_angle(float(start[2])))
         self._twist = tuple((self._twist_map @ speeds).tolist())
         self._command = None
@@ -621,7 +689,7 @@ class OmniPlant:
             limited = _read_only(np.abs(back_emf) > self._supply)
         currents = (voltages - back_emf) / self._resistance
         null_speeds = self._projector @ self._speeds
-        return self._sample(self._idle, True, _read_only(currents), _read_only(voltages),
+        return self._sample(self._zeros, True, _read_only(currents), _read_only(voltages),
                             limited, _read_only(np.array(self._twist)),
                             math.sqrt(null_speeds @ null_speeds), self._initial_kinetic, 0)
 
@@ -629,58 +697,33 @@ class OmniPlant:
 
     def step(self) -> PlantSample:
         """Advance one fixed step of ``1 / plant.rate_hz`` and return the new sample."""
-        drive, tripped = self._drive_in_force()
-        if self._rigid:
-            return self._general_step(self._speeds, drive, tripped)
-        n = self._count
-        speeds = self._speeds
-        stimulus = self._stimulus
-        stimulus[:n] = speeds
-        if self._last_mode is not self._all_current:
-            # Saturated in the last step (at top speed): try that mode first. A positive
-            # margin means every violation is negative, i.e. the guess is the mode.
-            attempt = self._saturated_fast_step(self._last_mode, speeds, drive, tripped)
-            if attempt is not None:
-                return attempt
-        stimulus[n:] = drive['currents']
-        mode, data = self._all_current, self._all_current_readout
-        linear = data['linear'] @ stimulus
-        if self._ideal:
-            return self._fast_step(mode, data, linear, drive, tripped)
-        # Rows 4n+6.. of the all-current readout: omega'(0), then d = omega - mid.
-        tail = np.abs(linear[4 * n + 6:6 * n + 6])
-        peak = _maximum(tail[n:])
-        if peak < self._half_band and self._half_band - peak > _maximum(tail[:n]) * data['reach']:
-            return self._fast_step(mode, data, linear, drive, tripped)
-        mode = self._mode(self._classify(speeds, drive))
-        if mode is not self._all_current and mode is not self._last_mode:
-            attempt = self._saturated_fast_step(mode, speeds, drive, tripped)
-            if attempt is not None:
-                return attempt
-        return self._general_step(speeds, drive, tripped)
-
-    def _saturated_fast_step(self, mode: _Mode, speeds: np.ndarray, drive: dict,
-                             tripped: bool) -> Optional[PlantSample]:
-        """Take a fast step in ``mode`` if no wheel can leave it in the step, else None."""
-        n = self._count
-        data = self._readout(mode)
-        self._stimulus[n:] = mode.effective_input(drive['currents'])
-        linear = data['linear'] @ self._stimulus
-        margin = -_maximum(mode.violation(speeds - drive['mid']))
-        if margin > _maximum(np.abs(linear[4 * n + 6:5 * n + 6])) * data['reach']:
-            return self._fast_step(mode, data, linear, drive, tripped)
-        return None
-
-    def _drive_in_force(self):
         command = self._command
-        if command is None or self._step_index - self._command_step >= self._timeout_steps:
-            return self._idle, True
-        return command, False
+        tripped = command is None or (self._step_index - self._command_step
+                                      >= self._timeout_steps)
+        if tripped:
+            command = self._no_command      # the watchdog: zero current
+        if self._rigid:
+            return self._general_step(command, tripped)
+        self._z_state[...] = self._state
+        self._z_input[...] = command
+        # A fast step in the mode that no wheel can leave within the step: first the mode
+        # of the last step (saturated ones at top speed), then all current-driven, then the
+        # mode the wheels are in now. Modes are disjoint, so the order changes no result.
+        last, all_current = self._last_mode, self._all_current
+        sample = self._fast_step(last, tripped)
+        if sample is None and last is not all_current:
+            sample = self._fast_step(all_current, tripped)
+        if sample is None:
+            mode = self._mode(self._classify(self._speeds, self._drive(np.array(command))))
+            if mode is not all_current and mode is not last:
+                sample = self._fast_step(mode, tripped)
+        if sample is None:
+            sample = self._general_step(command, tripped)
+        return sample
 
-    def _drive(self, currents: np.ndarray, requested: Optional[np.ndarray] = None) -> dict:
-        """Return a clamped command with ``mid`` [rad/s] (d = omega - mid, V = K N d)."""
-        return {'currents': currents, 'mid': currents * self._mid_factor,
-                'requested': currents if requested is None else requested}
+    def _drive(self, currents: np.ndarray) -> dict:
+        """Return a clamped command [A] with ``mid`` [rad/s] (d = omega - mid, V = K N d)."""
+        return {'currents': currents, 'mid': currents * self._mid_factor}
 
     def _mode(self, code: Tuple[int, ...]) -> _Mode:
         mode = self._modes.get(code)
@@ -695,83 +738,135 @@ class OmniPlant:
         return tuple(((deviation > self._half_band).astype(int)
                       - (deviation < -self._half_band)).tolist())
 
-    def _readout(self, mode: _Mode) -> dict:
+    def _readout(self, mode: _Mode) -> Tuple[np.ndarray, float]:
         """
-        Stack every output of one full seed step in ``mode`` as maps of x = [omega; u].
+        Return (rows, reach) of one full seed step in ``mode``: every output as rows @ z.
 
-        Linear rows (exact), shape (7n + 6, 2n): omega(h), Δtheta, twist(h), ∫twist, mean
-        current, mean voltage, omega'(0), ``omega(0) + (R / K N) u`` (the distance
-        d = omega - mid of the mode test when u is the command) and ``P omega(h)`` (as a
-        quadratic form, ``|P omega|²`` would lose its digits when u = ±V_s / R). Quadratic
-        forms (exact), shape (4, 2n, 2n): electrical, copper and friction energy, kinetic
-        energy at h.
+        ``z = [omega; theta; u; 1]``, shape (m,), m = 3n + 1, with u the command; the mode's
+        effective input is ``u_p = keep u + offset`` (:meth:`_Mode.effective_input`). Rows
+        (exact), shape (10n + 6 + 4m, m), in the order of :class:`_Blocks`: omega(h),
+        theta(h) = theta + Δtheta, mean current, mean voltage, u itself (the commanded
+        currents the sample reports), twist(h), ∫twist, ±omega'(0) (their max is
+        ``|omega'(0)|∞``), each wheel's violation e of the mode as the larger of two rows
+        (:meth:`_Mode.violation` with ``|d| = max(d, -d)``, d = ``omega + (R / K N) u`` =
+        omega - mid), ``P omega(h)``
+        (as a quadratic form, ``|P omega|²`` would lose its digits when u_p = ±V_s / R); then
+        the quadratic forms Q_k of the electrical, copper and friction energy and the kinetic
+        energy at h, m rows each: the block of Q_k gives ``Q_k z``, the energy is ``zᵀ Q_k z``.
+        ``reach`` is :meth:`_Mode.reach` of the step.
         """
-        data = mode.discretized(self._period)
-        if 'linear' not in data:
-            n, period = self._count, self._period
-            zoh = data['zoh']
-            speed, angle = zoh[:n], zoh[n:]
-            current = -(mode.emf_current[:, np.newaxis] / period) * angle
-            current[:, n:] += np.eye(n)
-            voltage = self._resistance * current + (self._emf / period) * angle
-            rate = mode.system[:n]
-            deviation = np.hstack([np.eye(n), (self._resistance / self._emf) * np.eye(n)])
-            data['linear'] = np.vstack([speed, angle, self._twist_map @ speed,
-                                        self._twist_map @ angle, current, voltage, rate,
-                                        deviation, self._projector @ speed])
-            kinetic = 0.5 * speed.T @ self._inertia @ speed
-            data['quadratic'] = np.concatenate([data['gramians'], kinetic[np.newaxis]])
-        return data
+        if mode.readout is not None:
+            return mode.readout
+        n, period = self._count, self._period
+        data = mode.discretized(period)
+        size = 3 * n + 1
+        identity = np.eye(n)
+        # [omega; u_p] = effective @ z: entries 0 and 1 (and the offsets), so the rows of a
+        # current-driven mode are those of the zoh exactly.
+        effective = np.zeros((2 * n, size))
+        effective[:n, :n] = identity
+        effective[n:, 2 * n:3 * n] = np.diag(mode.keep)
+        effective[n:, 3 * n] = mode.offset
+        zoh = data['zoh'] @ effective
+        speed, angle = zoh[:n], zoh[n:]
+        current = -(mode.emf_current[:, np.newaxis] / period) * angle + effective[n:]
+        voltage = self._resistance * current + (self._emf / period) * angle
+        theta = angle.copy()
+        theta[:, n:2 * n] += identity
+        rate = mode.system[:n] @ effective
+        deviation = np.zeros((n, size))
+        deviation[:, :n] = identity
+        deviation[:, 2 * n:3 * n] = (self._resistance / self._emf) * identity
+        constant = np.zeros((n, size))
+        constant[:, 3 * n] = mode.violation_constant
+        linear = mode.violation_linear[:, np.newaxis]
+        absolute = mode.violation_absolute[:, np.newaxis]
+        violation = [(linear + absolute) * deviation + constant,
+                     (linear - absolute) * deviation + constant]
+        kinetic = 0.5 * speed.T @ self._inertia @ speed
+        quadratic = [effective.T @ gramian @ effective for gramian in data['gramians']]
+        command = np.zeros((n, size))
+        command[:, 2 * n:3 * n] = identity
+        rows = np.vstack([speed, theta, current, voltage, command, self._twist_map @ speed,
+                          self._twist_map @ angle, rate, -rate] + violation
+                         + [self._projector @ speed] + quadratic + [kinetic])
+        mode.readout = (_read_only(rows), data['reach'])
+        return mode.readout
 
-    def _fast_step(self, mode: _Mode, data: dict, linear: np.ndarray, drive: dict,
-                   tripped: bool) -> PlantSample:
+    def _fast_step(self, mode: _Mode, tripped: bool) -> Optional[PlantSample]:
         """
-        Finish a seed step in which no wheel can leave ``mode``: ``linear`` = rows @ x.
+        Take a seed step in ``mode`` from the loaded z if no wheel can leave it, else None.
 
-        :meth:`step` has checked that each wheel's distance to its mode boundary exceeds
+        The step is exact when each wheel's distance to its mode boundary, ``-e``, exceeds
         ``|omega'(0)|∞ h φ1(‖A‖∞ h)``, a bound on ``|omega(t) - omega(0)|∞`` over the step
-        because ``omega'(t) = e^{A t} omega'(0)``.
+        because ``omega'(t) = e^{A t} omega'(0)``. The ideal driver has one mode.
         """
-        n = self._count
-        stimulus = self._stimulus
-        linear.setflags(write=False)
-        electrical, copper, friction, kinetic = (data['quadratic'] @ stimulus @ stimulus).tolist()
+        rows, reach = mode.readout if mode.readout is not None else self._readout(mode)
+        z = self._z
+        # Every linear output of the step and the Q_k z at once (the ndarray method: no
+        # __array_function__ dispatch), then the no-switch bound on the floats.
+        rows.dot(z, out=self._buffer_rows)
+        (_, _, pose, speeds, angles, state, applied, voltages, commanded, twist_rows, twist_end,
+         twist_integral, rates, violations, null) = self._blocks
+        scalars = self._buffer_scalars.tolist()
+        # -max(violations): the least distance of a wheel to its mode boundary [rad/s];
+        # max(rates) = |omega'(0)|∞.
+        if not self._ideal and not -max(scalars[violations]) > max(scalars[rates]) * reach:
+            return None
+        electrical, copper, friction, kinetic = self._buffer_quadratic.dot(z).tolist()
+        twist = tuple(scalars[twist_end])
+        forward, left, turn = scalars[twist_integral]
+        self._pose = se2.advance_pose(self._pose, forward, left, turn, self._twist, twist,
+                                      self._period)
+        self._twist = twist
+        self._buffer_pose[...] = self._pose
+        # The sample's arrays: read-only views of one fresh copy of the exported block.
+        out = self._buffer_exported.copy()
+        out.setflags(write=False)
         self._last_mode = mode
-        null = linear[6 * n + 6:]
-        v, v_n, omega, forward, left, angle = linear[2 * n:2 * n + 6].tolist()
-        self._pose = se2.advance_pose(self._pose, forward, left, angle, self._twist,
-                                      (v, v_n, omega), self._period)
-        self._twist = (v, v_n, omega)
-        self._speeds = linear[:n]
-        self._angles = _read_only(self._angles + linear[n:2 * n])
+        self._state = out[state]
+        self._speeds = wheel_speeds = out[speeds]
+        self._angles = wheel_angles = out[angles]
         energy = self._energy
         energy[0] += electrical
         energy[1] += copper
         energy[2] += friction
         self._step_index += 1
-        return self._sample(drive, tripped, linear[2 * n + 6:3 * n + 6],
-                            linear[3 * n + 6:4 * n + 6], mode.saturated,
-                            linear[2 * n:2 * n + 3], math.sqrt(null @ null), kinetic, 0)
+        # As _sample, inline: this is the hot path.
+        return PlantSample(
+            self._step_index * self._period, wheel_speeds,
+            self._measure(wheel_speeds) if self._noise_std > 0.0 else wheel_speeds,
+            wheel_angles, out[commanded], out[applied], out[voltages], mode.saturated,
+            out[twist_rows], out[pose], math.hypot(*scalars[null]), tripped, 0, energy[0],
+            energy[1], energy[2], self._gear_loss_fraction * (energy[0] - energy[1]), kinetic)
 
-    def _sample(self, drive, tripped, currents, voltages, limited, twist, null, kinetic,
+    def _measure(self, speeds: np.ndarray) -> np.ndarray:
+        """Return ``speeds`` plus the encoder noise, read-only."""
+        return _read_only(speeds + self._noise_std * self._rng.standard_normal(self._count))
+
+    def _sample(self, commanded, tripped, currents, voltages, limited, twist, null, kinetic,
                 switches) -> PlantSample:
         speeds = self._speeds
-        if self._noise_std > 0.0:
-            measured = _read_only(speeds + self._noise_std * self._rng.standard_normal(
-                self._count))
-        else:
-            measured = speeds
+        measured = self._measure(speeds) if self._noise_std > 0.0 else speeds
         energy = self._energy
         pose = _read_only(np.array(self._pose))
         return PlantSample(
-            self._step_index * self._period, speeds, measured, self._angles,
-            drive['currents'], currents, voltages, limited, twist, pose, null, tripped,
-            switches, energy[0], energy[1], energy[2],
-            self._gear_loss_fraction * (energy[0] - energy[1]), kinetic)
+            self._step_index * self._period, speeds, measured, self._angles, commanded,
+            currents, voltages, limited, twist, pose, null, tripped, switches, energy[0],
+            energy[1], energy[2], self._gear_loss_fraction * (energy[0] - energy[1]), kinetic)
 
-    def _general_step(self, speeds: np.ndarray, drive: dict, tripped: bool) -> PlantSample:
+    def _set_state(self, speeds: np.ndarray, angles: np.ndarray) -> None:
+        """Store omega_w and theta as read-only views of one array [omega; theta]."""
+        state = _read_only(np.concatenate([speeds, angles]))
+        self._state = state
+        self._speeds, self._angles = state[:self._count], state[self._count:]
+
+    def _general_step(self, command: List[float], tripped: bool) -> PlantSample:
         """Integrate a step with possible mode switches, or of the rigid-body model."""
         n = self._count
+        currents = _read_only(np.array(command))
+        drive = self._drive(currents)
+        speeds = self._speeds
         totals = {'angle': np.zeros(n), 'current': np.zeros(n), 'limited': np.zeros(n, bool),
                   'switches': 0}
         if self._rigid:
@@ -781,14 +876,13 @@ class OmniPlant:
             speeds = self._advance_interval(speeds, drive, self._period, totals)
         self._last_mode = totals['mode']
         period = self._period
-        self._speeds = _read_only(speeds)
-        self._angles = _read_only(self._angles + totals['angle'])
+        self._set_state(speeds, self._angles + totals['angle'])
         self._step_index += 1
         mean_currents = totals['current'] / period
         mean_voltages = self._resistance * mean_currents + self._emf * totals['angle'] / period
         null_speeds = self._projector @ speeds
         null = math.sqrt(null_speeds @ null_speeds)
-        return self._sample(drive, tripped, _read_only(mean_currents),
+        return self._sample(currents, tripped, _read_only(mean_currents),
                             _read_only(mean_voltages), _read_only(totals['limited']),
                             _read_only(np.array(self._twist)), null,
                             self._kinetic_energy(speeds), totals['switches'])
@@ -835,7 +929,7 @@ class OmniPlant:
         totals['angle'] += angle
         totals['current'] += inputs * duration - mode.emf_current * angle
         totals['limited'] |= mode.saturated
-        for index, value in enumerate(piece['energy']):
+        for index, value in enumerate(piece['energy'].tolist()):
             self._energy[index] += value
         end_twist = tuple((self._twist_map @ piece['speeds']).tolist())
         forward, left, turn = (self._twist_map @ angle).tolist()

@@ -740,3 +740,199 @@ def test_model_must_belong_to_the_params():
         OmniPlant(params, model=OmniModel(make_params(**{'robot.mass': 3.0})))
     with pytest.raises(ValueError, match='max_substep'):
         OmniPlant(params, max_substep=0.0)
+
+
+# -- the fast path: the same plant, sooner ---------------------------------------------------
+
+SAMPLE_ARRAYS = ('wheel_speeds', 'measured_wheel_speeds', 'wheel_angles', 'commanded_currents',
+                 'applied_currents', 'terminal_voltages', 'voltage_limited', 'body_twist',
+                 'pose')
+#: Sample fields that are computed (the rest is exact: time, command, flags, counts).
+COMPUTED_FIELDS = ('wheel_speeds', 'measured_wheel_speeds', 'wheel_angles', 'applied_currents',
+                   'terminal_voltages', 'body_twist', 'pose', 'null_space_speed',
+                   'electrical_energy', 'copper_loss', 'friction_loss', 'gear_loss',
+                   'kinetic_energy')
+
+
+def count_general_steps(plant: OmniPlant) -> list:
+    """Return a list that gets one entry per step ``plant`` takes on its general path."""
+    calls = []
+    general = plant._general_step
+
+    def counted(*args):
+        calls.append(plant.time)
+        return general(*args)
+
+    plant._general_step = counted
+    return calls
+
+
+def general_only(plant: OmniPlant) -> OmniPlant:
+    """Make ``plant`` take every step on its general (switch-locating) path."""
+    assert callable(plant._fast_step)           # white box: the name of the fast path
+    plant._fast_step = lambda mode, tripped: None
+    return plant
+
+
+@pytest.mark.parametrize('driver', ['voltage_limited', 'ideal_current'])
+@pytest.mark.parametrize('layout', ['report', 'three_wheel', 'skewed'])
+def test_fast_steps_equal_the_general_integration(layout, driver):
+    """Every field of every sample as the general path gives it, into and out of the limit."""
+    params = make_params(layout, **{'plant.driver': driver, 'plant.encoder_noise_std': 0.2,
+                                    'plant.noise_seed': 3})
+    n = reference(params).n
+    segments = [(duration, command[:n]) for duration, command in SWITCHING_SEGMENTS]
+    fast, slow = OmniPlant(params), general_only(OmniPlant(params))
+    fast_general, slow_general = count_general_steps(fast), count_general_steps(slow)
+    for plant in (fast, slow):
+        plant.reset(wheel_speeds=np.linspace(-30.0, 40.0, n), pose=[0.3, -0.2, 3.0])
+    fast_samples, slow_samples = run(fast, segments), run(slow, segments)
+    assert len(slow_general) == len(slow_samples)
+    # Only steps near a driver switch (here 0 to 9 switches) are left to the general path.
+    assert len(fast_general) <= 0.025 * len(fast_samples)
+    if driver == 'voltage_limited':            # hundreds of fast steps in saturated modes
+        assert sum(bool(s.voltage_limited.any()) for s in fast_samples) > 200
+    for mine, theirs in zip(fast_samples, slow_samples):
+        for name, actual in mine._asdict().items():
+            expected = getattr(theirs, name)
+            assert type(actual) is type(expected), name
+            if isinstance(actual, np.ndarray):
+                assert actual.shape == expected.shape and actual.dtype == expected.dtype, name
+            if name not in COMPUTED_FIELDS:
+                assert np.array_equal(actual, expected), name
+    # The same numbers to rounding (~1e-14 of each field's scale, over 1200 steps).
+    for name in COMPUTED_FIELDS:
+        actual = np.array([getattr(sample, name) for sample in fast_samples])
+        expected = np.array([getattr(sample, name) for sample in slow_samples])
+        scale = max(1.0, np.abs(expected).max())
+        assert_allclose(actual, expected, rtol=0.0, atol=1e-12 * scale, err_msg=name)
+    assert_allclose(fast.wheel_speeds, slow.wheel_speeds, rtol=1e-12)
+
+
+@pytest.mark.parametrize('command, general_steps', [
+    ('oscillating', 0),          # 1.5 A at 1 Hz: current-driven throughout, below 110 rad/s
+    ('full_forward', 3),         # the steps around the one in which the wheels reach the limit
+])
+def test_a_steady_run_takes_the_fast_path(command, general_steps):
+    """Only a step in which a wheel may change its driver mode takes the general path."""
+    plant = OmniPlant(make_params())
+    general = count_general_steps(plant)
+    samples = []
+    for k in range(3000):
+        if command == 'oscillating':
+            currents = 1.5 * np.sin(2.0 * np.pi * k / 1000.0 + np.arange(4.0))
+        else:
+            currents = np.array([-5.0, -5.0, 5.0, 5.0]) + 0.01 * math.sin(0.37 * k)
+        plant.command(currents)
+        samples.append(plant.step())
+    assert len(general) <= general_steps
+    limited = [bool(s.voltage_limited.any()) for s in samples]
+    assert any(limited) is (command == 'full_forward')
+    if command == 'full_forward':
+        assert all(s.voltage_limited.all() for s in samples[400:])
+
+
+def test_samples_are_read_only_and_unchanged_by_later_steps():
+    """The plant reuses its buffers; a sample it returned never changes."""
+    plant = OmniPlant(make_params(**{'plant.encoder_noise_std': 0.1}))
+    kept = [plant.reset()]
+    for duration, command in SWITCHING_SEGMENTS:
+        for _ in range(round(duration / plant.period)):
+            plant.command(np.array(command) + 1e-3 * len(kept))
+            kept.append(plant.step())
+    copies = [{name: np.array(getattr(sample, name)) for name in SAMPLE_ARRAYS}
+              for sample in kept]
+    plant.update_params(make_params(**{'plant.encoder_noise_std': 0.1,
+                                       'motor.supply_voltage': 12.0}))
+    plant.reset(wheel_speeds=[1.0, 2.0, 3.0, 4.0])
+    run(plant, [(0.05, [5.0, -5.0, 5.0, -5.0])])
+    for sample, copy in zip(kept, copies):
+        for name, value in copy.items():
+            array = getattr(sample, name)
+            assert not array.flags.writeable, name
+            assert_allclose(array, value, rtol=0.0, atol=0.0, err_msg=name)
+
+
+def read_only(array: np.ndarray) -> np.ndarray:
+    """Return ``array`` made read-only."""
+    array.setflags(write=False)
+    return array
+
+
+#: A command [A] (beyond the current limit on two wheels) in each accepted form.
+COMMAND_FORMS = {
+    'list': [3.0, -0.5, 7.0, -6.0],
+    'tuple': (3.0, -0.5, 7.0, -6.0),
+    'mixed': [3, -0.5, 7, -6],
+    'float64': np.array([3.0, -0.5, 7.0, -6.0]),
+    'float32': np.array([3.0, -0.5, 7.0, -6.0], dtype=np.float32),
+    'int64': np.array([3, 0, 7, -6]),
+    'big_endian': np.array([3.0, -0.5, 7.0, -6.0], dtype='>f8'),
+    'strided': np.repeat([3.0, -0.5, 7.0, -6.0], 2)[::2],
+    'read_only': read_only(np.array([3.0, -0.5, 7.0, -6.0])),
+}
+
+
+@pytest.mark.parametrize('form', sorted(COMMAND_FORMS))
+def test_command_accepts_any_vector_of_real_numbers_alike(form):
+    """The float64 shortcut of command() and the general check give the same command."""
+    given = COMMAND_FORMS[form]
+    values = [float(value) for value in given]
+    plant, twin = OmniPlant(make_params()), OmniPlant(make_params())
+    plant.command(given)
+    twin.command(values)
+    for _ in range(3):
+        mine, theirs = plant.step(), twin.step()
+        assert_allclose(mine.commanded_currents, np.clip(values, -5.0, 5.0), rtol=0.0,
+                        atol=0.0)
+        for name in SAMPLE_ARRAYS:
+            assert_allclose(getattr(mine, name), getattr(theirs, name), rtol=0.0, atol=0.0,
+                            err_msg=name)
+
+
+@pytest.mark.parametrize('bad, index', [(math.nan, 1), (math.inf, 0), (-math.inf, 3)])
+def test_a_non_finite_float64_command_is_refused_as_any_other(bad, index):
+    """A float64 ndarray (the fast check) with NaN or ±inf: the same error, nothing changes."""
+    values = [1.0, 2.0, 3.0, 4.0]
+    values[index] = bad
+    messages = []
+    for form in (np.array(values), values):
+        plant = OmniPlant(make_params())
+        plant.command([0.5, 0.5, 0.5, 0.5])
+        with pytest.raises(PlantInputError) as raised:
+            plant.command(form)
+        messages.append(str(raised.value))
+        assert_allclose(plant.step().commanded_currents, 0.5, atol=0.0)
+    assert messages[0] == messages[1]
+    assert messages[0] == f'currents must be finite, got [{bad}] at index [{index}]'
+
+
+def test_the_command_is_copied_not_referenced():
+    """Changing the caller's array after command() changes neither the step nor the request."""
+    plant, twin = OmniPlant(make_params()), OmniPlant(make_params())
+    given = np.array([6.0, -1.0, 2.0, 0.5])
+    plant.command(given)
+    twin.command([6.0, -1.0, 2.0, 0.5])
+    given[:] = [0.0, 0.0, 0.0, -9.0]
+    first = plant.step()
+    assert_allclose(first.commanded_currents, [5.0, -1.0, 2.0, 0.5], atol=0.0)
+    assert_allclose(first.wheel_speeds, twin.step().wheel_speeds, rtol=0.0, atol=0.0)
+    plant.update_params(make_params(**{'motor.max_current': 5.5}))
+    assert_allclose(plant.step().commanded_currents, [5.5, -1.0, 2.0, 0.5], atol=0.0)
+
+
+def test_commanded_currents_are_the_clamped_command_in_every_driver_mode():
+    """At top speed the driver applies ±V_s / R - K N omega / R, but reports the command."""
+    params = make_params()
+    ref = reference(params)
+    plant = OmniPlant(params)
+    command = [-7.0, -5.0, 4.0, 5.0]
+    samples = run(plant, [(2.0, command)])
+    final = samples[-1]
+    assert final.voltage_limited.all()
+    assert_allclose(final.commanded_currents, [-5.0, -5.0, 4.0, 5.0], rtol=0.0, atol=0.0)
+    assert_allclose(final.terminal_voltages, ref.V_s * np.sign(command), rtol=1e-12)
+    assert_allclose(final.applied_currents,
+                    (ref.V_s * np.sign(command) - ref.emf * final.wheel_speeds) / ref.R,
+                    rtol=0.0, atol=1e-9)
+    assert all(s.commanded_currents.tolist() == [-5.0, -5.0, 4.0, 5.0] for s in samples)
