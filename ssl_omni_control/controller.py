@@ -70,6 +70,9 @@ def prepare_setup(params: OmniParams, model: OmniModel) -> ControllerSetup:
                            gains=design_loop(params, model))
 
 
+_FLOAT64 = np.dtype(np.float64)
+
+
 class ControlOutput(NamedTuple):
     """One control step's result (a named tuple: it is built every step)."""
 
@@ -90,23 +93,27 @@ def _finite_vector(name: str, value, length: int) -> np.ndarray:
 
 
 class OmniController:
-    """Twist to wheel currents through M, with a SISO or LQR wheel-speed loop."""
+    """
+    Twist to wheel currents through M, with a SISO or LQR wheel-speed loop.
+
+    The loop's inputs live in one vector, X = [omega_ref; omega_ref'; omega; z; j_{k-1..k-d}],
+    so that a control step is one product with one gain matrix (see :meth:`_install`).
+    """
 
     def __init__(self, params: OmniParams, *, model: Optional[OmniModel] = None):
         self.model = model if model is not None else OmniModel(params)
-        self._count = self.model.wheel_count
+        count = self._count = self.model.wheel_count
+        self._shape = (count,)
         self._wheel_map = np.kron(np.eye(2), self.model.M / self.model.wheel_radius)
         setup = prepare_setup(params, self.model)
         self._shaper = ReferenceShaper(self.model, setup.limits)
+        self._state = np.zeros(4 * count + setup.gains.delay.shape[1])
         self._install(setup)
         self._command: Tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._command_time = -math.inf
-        self._feedback = np.zeros(self._count)
         self._feedback_time = -math.inf
         self._feedback_lost = True
-        self._integral = np.zeros(self._count)
-        self._history = np.zeros(setup.gains.delay.shape[1])
-        self._zero_output = np.zeros(self._count)
+        self._zero_output = np.zeros(count)
         self.steps = 0
         self.saturated_steps = 0
         self.command_timeouts = 0
@@ -114,21 +121,32 @@ class OmniController:
         self._command_was_fresh = False
 
     def _install(self, setup: ControllerSetup) -> None:
-        # One matrix maps [omega_ref; omega_ref'] to feedback-on-reference plus feedforward:
-        # j = K_p (omega_ref - omega) + K_i z + (H_j omega_ref' + C_j omega_ref) / k_j.
-        gains, model = setup.gains, self.model
+        # j = K_p (omega_ref - omega) + K_i z - K_delay [j_{k-1}; ...]
+        #     + (C_j omega_ref + H_j omega_ref') / k_j            (feedforward of eq. 21)
+        # as one row block per term of X = [omega_ref; omega_ref'; omega; z; history].
+        gains, model, count = setup.gains, self.model, self._count
         reference_gain = np.array(gains.proportional)
         acceleration_gain = np.zeros_like(reference_gain)
         if setup.params.controller.feedforward:
             reference_gain = reference_gain + model.C_j / model.k_j
             acceleration_gain = model.H_j / model.k_j
-        self._reference_gain = np.hstack((reference_gain, acceleration_gain))
-        self._proportional = gains.proportional
-        self._integral_gain = gains.integral
-        self._delay_gain = gains.delay if gains.delay.shape[1] else None
-        if getattr(self, '_history', None) is None or \
-                self._history.shape[0] != gains.delay.shape[1]:
-            self._history = np.zeros(gains.delay.shape[1])
+        gain = np.hstack((reference_gain, acceleration_gain, -gains.proportional,
+                          gains.integral, -gains.delay))
+        # The rows below the gain give the integrator's increment T (omega_ref - omega).
+        increment = np.zeros_like(gain)
+        increment[:, :count] = gains.period * np.eye(count)
+        increment[:, 2 * count:3 * count] = -gains.period * np.eye(count)
+        self._gain = np.vstack((gain, increment))
+        size = 4 * count + gains.delay.shape[1]
+        if self._state.shape[0] != size:
+            state = np.zeros(size)
+            state[:4 * count] = self._state[:4 * count]
+            self._state = state
+        state = self._state
+        self._references = state[:2 * count]
+        self._feedback = state[2 * count:3 * count]
+        self._integral = state[3 * count:4 * count]
+        self._history = state[4 * count:]
         self._period = gains.period
         controller = setup.params.controller
         self._cmd_vel_timeout = controller.cmd_vel_timeout
@@ -157,6 +175,16 @@ class OmniController:
         return np.array(self._command)
 
     @property
+    def command_time(self) -> float:
+        """Return when the last accepted command came [s] (-inf if none)."""
+        return self._command_time
+
+    @property
+    def feedback(self) -> np.ndarray:
+        """Return a copy of the last accepted wheel speeds [rad/s]."""
+        return self._feedback.copy()
+
+    @property
     def integral(self) -> np.ndarray:
         """Return a copy of the integral states z [rad]."""
         return self._integral.copy()
@@ -170,9 +198,11 @@ class OmniController:
         if setup.gains.period != self._setup.gains.period:
             raise ValueError('controller.rate_hz is read-only at run time')
         if setup.gains.mode != self._setup.gains.mode:
-            self._integral = np.zeros(self._count)
+            self._integral[:] = 0.0
         self._shaper.limits = setup.limits
         self._install(setup)
+        if self._history.shape[0] != self._setup.gains.delay.shape[1]:
+            raise AssertionError('delay states out of step with the gains')
 
     def set_command(self, twist, time: float) -> None:
         """Take a body twist [v, v_n, omega] commanded at ``time`` [s]; raise if not finite."""
@@ -182,7 +212,14 @@ class OmniController:
 
     def set_feedback(self, wheel_speeds, time: float) -> None:
         """Take measured wheel speeds [rad/s] at ``time`` [s]; raise if malformed."""
-        self._feedback = _finite_vector('wheel speeds', wheel_speeds, self._count)
+        if type(wheel_speeds) is np.ndarray and wheel_speeds.dtype is _FLOAT64 \
+                and wheel_speeds.shape == self._shape:
+            # The common case (a plant's or an adapter's array): check the floats directly.
+            if not all(map(math.isfinite, wheel_speeds.tolist())):
+                raise ValueError(f'wheel speeds must be finite, got {wheel_speeds.tolist()}')
+            self._feedback[:] = wheel_speeds
+        else:
+            self._feedback[:] = _finite_vector('wheel speeds', wheel_speeds, self._count)
         self._feedback_time = float(time)
 
     def reset(self) -> None:
@@ -191,8 +228,7 @@ class OmniController:
         self._command_time = -math.inf
         self._feedback_time = -math.inf
         self._feedback_lost = True
-        self._integral = np.zeros(self._count)
-        self._history = np.zeros_like(self._history)
+        self._state[:] = 0.0
         self._shaper.reset()
 
     def _command_is_fresh(self, time: float) -> bool:
@@ -213,27 +249,26 @@ class OmniController:
             if not self._feedback_lost:
                 self.feedback_timeouts += 1
             self._feedback_lost = True
-            reference, _ = self._reference(self._shaper.step_twist((0.0, 0.0, 0.0),
-                                                                   self._period))
+            reference = self._reference(self._shaper.step_twist((0.0, 0.0, 0.0),
+                                                                self._period))
             self._remember(self._zero_output)
             return ControlOutput(self._zero_output.copy(), reference, False, False, fresh)
         if self._feedback_lost:
             self._feedback_lost = False
-            self._integral = np.zeros(self._count)
-            self._history = np.zeros_like(self._history)
+            self._integral[:] = 0.0
+            self._history[:] = 0.0
             self._shaper.reset(self.model.body_twist(self._feedback))
-        reference, wheels = self._reference(self._shaper.step_twist(target, self._period))
-        currents = (self._reference_gain @ wheels - self._proportional @ self._feedback
-                    + self._integral_gain @ self._integral)
-        if self._delay_gain is not None:
-            currents -= self._delay_gain @ self._history
-        largest = max(currents.max(), -currents.min())
+        reference = self._reference(self._shaper.step_twist(target, self._period))
+        product = self._gain @ self._state
+        currents = product[:self._count]
+        values = currents.tolist()
+        largest = max(max(values), -min(values))
         saturated = largest > self._max_current
         if saturated:
             currents *= self._max_current / largest
             self.saturated_steps += 1
         else:
-            self._integral += self._period * (reference.wheel_speeds - self._feedback)
+            self._integral += product[self._count:]
         self._remember(currents)
         return ControlOutput(currents, reference, saturated, True, fresh)
 
@@ -245,10 +280,11 @@ class OmniController:
             history[count:] = history[:-count]
             history[:count] = currents
 
-    def _reference(self, twist_and_rate) -> Tuple[WheelReference, np.ndarray]:
-        """Return the reference sample and its wheel terms [omega_ref; omega_ref'] (eq. 6)."""
+    def _reference(self, twist_and_rate) -> WheelReference:
+        """Write [omega_ref; omega_ref'] (eq. 6) into the state; return the sample."""
         twist, rate = twist_and_rate
         both = np.array(twist + rate)
         wheels = self._wheel_map @ both
+        self._references[:] = wheels
         count = self._count
-        return WheelReference(both[:3], both[3:], wheels[:count], wheels[count:]), wheels
+        return WheelReference(both[:3], both[3:], wheels[:count], wheels[count:])

@@ -65,6 +65,8 @@ class _WheelRows:
     def __init__(self, model: OmniModel):
         scaled = model.M / model.wheel_radius
         self.rows = tuple(tuple(float(x) for x in row) for row in scaled)
+        #: max_i |row_i|: no wheel turns faster than this times |twist| (Cauchy-Schwarz).
+        self.bound = float(np.max(np.linalg.norm(scaled, axis=1)))
 
     def fastest(self, twist: Twist) -> float:
         """Return max_i |omega_i| [rad/s] for ``twist`` (eq. 6)."""
@@ -80,6 +82,9 @@ def scale_to_wheel_limit(twist: Sequence[float], max_wheel_speed: float,
 
 
 def _scale(twist: Twist, max_wheel_speed: float, rows: _WheelRows) -> Twist:
+    v, v_n, omega = twist
+    if rows.bound * math.sqrt(v * v + v_n * v_n + omega * omega) <= max_wheel_speed:
+        return twist  # far from the limit: no wheel can be too fast
     fastest = rows.fastest(twist)
     if fastest > max_wheel_speed:
         factor = max_wheel_speed / fastest

@@ -105,18 +105,24 @@ def run_lockstep(params: OmniParams, scenario: Scenario, *,
     (times, commands, references, twists, poses, currents, applied, speeds, saturated,
      null) = columns
     command = (0.0, 0.0, 0.0)
+    # The loop runs a few hundred thousand times in a sweep: bound methods and appends as
+    # locals, and the record kept as lists of the (already fresh) arrays.
+    set_command, set_feedback, control = (controller.set_command, controller.set_feedback,
+                                          controller.step)
+    plant_command, plant_step = plant.command, plant.step
     for step in range(steps):
         time = step * period
         if step % resend == 0:
             command = scenario.command_at(time)
-            controller.set_command(command, time)
-        controller.set_feedback(sample.measured_wheel_speeds, time)
-        output = controller.step(time)
-        plant.command(output.currents)
-        limited = False
-        for _ in range(substeps):
-            sample = plant.step()
-            limited = limited or sample.voltage_limited.any()
+            set_command(command, time)
+        set_feedback(sample.measured_wheel_speeds, time)
+        output = control(time)
+        plant_command(output.currents)
+        sample = plant_step()
+        limited = True in sample.voltage_limited.tolist()
+        for _ in range(substeps - 1):
+            sample = plant_step()
+            limited = limited or True in sample.voltage_limited.tolist()
         times.append(time)
         commands.append(command)
         references.append(output.reference.twist)

@@ -225,14 +225,14 @@ def test_saturation_scales_and_freezes_the_integrator(mode):
     controller.set_feedback(np.zeros(4), 0.0)
     controller.step(0.0)
     controller.set_feedback(np.array([-200.0, 0.0, 0.0, 0.0]), PERIOD)
-    unsaturated_integral = controller._integral.copy()
+    unsaturated_integral = controller.integral
     output = controller.step(PERIOD)
     assert output.saturated
     assert np.max(np.abs(output.currents)) == pytest.approx(5.0, rel=1e-12)
     gains = controller.setup.gains
     raw = gains.proportional @ np.array([200.0, 0, 0, 0]) + gains.integral @ unsaturated_integral
     assert_allclose(output.currents, raw * 5.0 / np.max(np.abs(raw)), rtol=1e-9)
-    assert_allclose(controller._integral, unsaturated_integral, atol=0)
+    assert_allclose(controller.integral, unsaturated_integral, atol=0)
     assert controller.saturated_steps == 1
 
 
@@ -299,8 +299,8 @@ def test_bad_command_rejected_state_kept(twist):
     controller.set_command([0.5, 0.0, 0.0], 0.0)
     with pytest.raises(ValueError, match='twist must'):
         controller.set_command(twist, 0.001)
-    assert_allclose(controller._command, [0.5, 0.0, 0.0])
-    assert controller._command_time == 0.0
+    assert_allclose(controller.command, [0.5, 0.0, 0.0])
+    assert controller.command_time == 0.0
 
 
 @pytest.mark.parametrize('speeds', [[0.0] * 3, [0.0, 0.0, float('nan'), 0.0]])
@@ -310,7 +310,7 @@ def test_bad_feedback_rejected(speeds):
     controller.set_feedback([1.0, 2.0, 3.0, 4.0], 0.0)
     with pytest.raises(ValueError, match='wheel speeds must'):
         controller.set_feedback(speeds, 0.001)
-    assert_allclose(controller._feedback, [1.0, 2.0, 3.0, 4.0])
+    assert_allclose(controller.feedback, [1.0, 2.0, 3.0, 4.0])
 
 
 def test_apply_swaps_gains_and_rejects_structure_changes():

@@ -125,7 +125,7 @@ def test_bad_messages_dropped_with_reason(running):
     peer.publish_twist(float('inf'), 0.0, 0.0)
     assert spin_until(executor, lambda: 'cmd_vel dropped' in node._last_rejection)
     assert 'not finite' in node._last_rejection
-    assert_allclose(node.controller._command, 0.0, atol=0)
+    assert_allclose(node.controller.command, 0.0, atol=0)
     count = len(peer.currents)
     assert spin_until(executor, lambda: len(peer.currents) > count + 10)
 
