@@ -5,6 +5,8 @@ Subcommands:
 
 - ``ssl_omni model --config FILE [--json] [--rate HZ]``: the robot's matrices.
 - ``ssl_omni gains --config FILE [--mode lqr|siso] [--json]``: the designed gains.
+- ``run``, ``compare``, ``envelope``, ``sweep``: the closed-loop tools of ``ssl_omni_sim``,
+  each registered by its module's ``add_parser``.
 
 Every invalid input ends with exit code 2 and one line on stderr, before any work starts.
 """
@@ -233,13 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
     gains.add_argument('--json', action='store_true', help='print one JSON object')
     gains.set_defaults(handler=_command_gains)
     for name in TOOL_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as error:
-            if error.name != name:
-                raise
-            continue
-        module.add_parser(commands)
+        importlib.import_module(name).add_parser(commands)
     return parser
 
 
