@@ -208,8 +208,9 @@ PARAMETER_SPECS: Tuple[ParamSpec, ...] = (
           'wheel_states older than this means zero current.', POSITIVE, read_only=False),
     _spec('controller.use_stamped_cmd_vel', BOOL, False, '',
           'Subscribe geometry_msgs/TwistStamped instead of Twist.'),
-    _spec('controller.publish_reference', BOOL, True, '',
-          'Publish the limited reference twist on reference_twist every control step.'),
+    _spec('controller.publish_reference', BOOL, False, '',
+          'Publish the limited reference twist on reference_twist every control step (costs '
+          'about a fifth of the control callback; ssl_omni run turns it on).'),
     _spec('controller.lockstep', BOOL, False, '',
           'Answer each wheel_states message once, with the cmd_vel stamped at its time, '
           'instead of running on a timer (deterministic closed-loop runs; needs '

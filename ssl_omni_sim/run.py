@@ -166,7 +166,8 @@ def _node_overrides(params_flat: Dict[str, object], lockstep: bool, plant: bool)
     else:
         overrides += [Parameter('use_sim_time', value=True),
                       Parameter('controller.lockstep', value=lockstep),
-                      Parameter('controller.use_stamped_cmd_vel', value=True)]
+                      Parameter('controller.use_stamped_cmd_vel', value=True),
+                      Parameter('controller.publish_reference', value=True)]
     return overrides
 
 
