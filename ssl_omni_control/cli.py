@@ -20,10 +20,11 @@ from typing import Dict, Optional, Sequence
 
 import numpy as np
 
+from ssl_omni_control.cli_args import finite_positive, load_config
 from ssl_omni_control.controller import design_loop
 from ssl_omni_control.coupling import coupling_figures
 from ssl_omni_control.dynamics import OmniModel
-from ssl_omni_control.params import ConfigError, load_params, params_from_flat, read_params_file
+from ssl_omni_control.params import ConfigError, load_params
 
 EXIT_USAGE = 2
 
@@ -69,16 +70,6 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message):
         raise UsageError(message)
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'must be a number, got {text!r}') from None
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f'must be a finite number > 0, got {text!r}')
-    return value
 
 
 def model_figures(model: OmniModel, *, rate_hz: Optional[float] = None,
@@ -198,13 +189,8 @@ def _print_gains(gains, params) -> None:
 
 
 def _command_gains(arguments: argparse.Namespace) -> int:
-    flat = read_params_file(arguments.config)
-    if arguments.mode:
-        flat['controller.mode'] = arguments.mode
-    try:
-        params = params_from_flat(flat)
-    except ConfigError as error:
-        raise error.with_source(arguments.config) from None
+    _, params = load_config(arguments.config,
+                            {'controller.mode': arguments.mode} if arguments.mode else None)
     gains = design_loop(params, OmniModel(params))
     if arguments.json:
         json.dump({'mode': gains.mode, 'rate_hz': params.controller.rate_hz,
@@ -223,9 +209,9 @@ def build_parser() -> argparse.ArgumentParser:
     model = commands.add_parser('model', help="print the robot's matrices (report eqs. 1-26)")
     model.add_argument('--config', required=True, metavar='FILE', help='ROS 2 params file')
     model.add_argument('--json', action='store_true', help='print one JSON object')
-    model.add_argument('--rate', type=_positive_float, metavar='HZ',
+    model.add_argument('--rate', type=finite_positive, metavar='HZ',
                        help='also print the exact zero-order-hold model at this rate')
-    model.add_argument('--bandwidth', type=_positive_float, default=20.0, metavar='HZ',
+    model.add_argument('--bandwidth', type=finite_positive, default=20.0, metavar='HZ',
                        help='upper frequency of the coupling figures (default 20 Hz)')
     model.set_defaults(handler=_command_model)
     gains = commands.add_parser('gains', help='print the designed wheel-speed loop gains')

@@ -52,12 +52,12 @@ import math
 import numbers
 import os
 import sys
-import tempfile
 from typing import Any, Dict, Optional, Sequence, Tuple, Union
 
 import numpy as np
 from scipy.sparse import coo_matrix
 
+from ssl_omni_control.cli_args import finite_positive, writable_png
 from ssl_omni_control.dynamics import OmniModel
 from ssl_omni_control.params import load_params, MotorParams, OmniParams
 
@@ -401,54 +401,11 @@ def compute_envelope(params: OmniParams, *, mu: Optional[float] = None,
 # --- ssl_omni envelope ---------------------------------------------------------------------
 
 
-def _finite_positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'must be a number, got {text!r}') from None
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f'must be a finite number > 0, got {text!r}')
-    return value
-
-
 def _table_step(text: str) -> float:
-    value = _finite_positive(text)
+    value = finite_positive(text)
     if value > 90.0:
         raise argparse.ArgumentTypeError(f'must be at most 90 deg, got {text!r}')
     return value
-
-
-def writable_png_path(text: str) -> str:
-    """
-    Return ``text`` if a PNG file can be written there; for ``--plot``, checked up front.
-
-    Raises
-    ------
-    argparse.ArgumentTypeError
-        If the name does not end in .png, names a directory, its directory does not exist, or
-        a file cannot be created or overwritten there.
-
-    """
-    path = os.path.abspath(text)
-    if not text.lower().endswith('.png'):
-        raise argparse.ArgumentTypeError(f'must be a file name ending in .png, got {text!r}')
-    if os.path.isdir(path):
-        raise argparse.ArgumentTypeError(f'must be a file, not a directory: {text!r}')
-    folder = os.path.dirname(path)
-    if not os.path.isdir(folder):
-        raise argparse.ArgumentTypeError(f'must be in an existing directory, got {text!r}')
-    try:
-        if os.path.exists(path):
-            with open(path, 'ab'):
-                pass
-        else:
-            # A real attempt, not os.access: it also catches read-only file systems and root.
-            with tempfile.NamedTemporaryFile(dir=folder, prefix='.ssl_omni_envelope_'):
-                pass
-    except OSError as error:
-        raise argparse.ArgumentTypeError(
-            f'must be writable ({error.strerror}): {text!r}') from None
-    return text
 
 
 def add_parser(commands) -> argparse.ArgumentParser:
@@ -459,7 +416,7 @@ def add_parser(commands) -> argparse.ArgumentParser:
                     '(supply voltage) in every direction of travel and for rotation, from '
                     'the model; with --mu also the floor friction limit.')
     parser.add_argument('--config', required=True, metavar='FILE', help='ROS 2 params file')
-    parser.add_argument('--mu', type=_finite_positive, metavar='MU',
+    parser.add_argument('--mu', type=finite_positive, metavar='MU',
                         help='floor friction coefficient: add the floor limit (e.g. 0.8)')
     parser.add_argument('--load-share', choices=LOAD_SHARES, default='equal',
                         help="normal load per wheel: 'equal' m g / n (default) or 'static' "
@@ -467,7 +424,7 @@ def add_parser(commands) -> argparse.ArgumentParser:
     parser.add_argument('--step', type=_table_step, default=DEFAULT_TABLE_STEP_DEG,
                         metavar='DEG', help='direction step of the table and JSON '
                                             f'(default {DEFAULT_TABLE_STEP_DEG:g} deg)')
-    parser.add_argument('--plot', type=writable_png_path, metavar='OUT.png',
+    parser.add_argument('--plot', type=writable_png, metavar='OUT.png',
                         help=f'also write a polar plot (every {PLOT_STEP_DEG:g} deg)')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
     parser.set_defaults(handler=run_envelope_command)

@@ -34,10 +34,10 @@ from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from ssl_omni_control.cli_args import check_output, load_config
 from ssl_omni_control.controller_node import OmniControllerNode
 from ssl_omni_control.dynamics import OmniModel
-from ssl_omni_control.params import (ConfigError, load_params, OmniParams, params_from_flat,
-                                     read_params_file)
+from ssl_omni_control.params import ConfigError, OmniParams
 from ssl_omni_sim.lockstep import RunRecord
 from ssl_omni_sim.plant_node import OmniPlantNode
 from ssl_omni_sim.recording import McapRecorder
@@ -277,32 +277,16 @@ def _assemble(driver: ScenarioDriver, params: OmniParams, scenario: Scenario, la
         electrical_energy=float(last_sample.electrical_energy), max_current=limit)
 
 
-def _check_output(path: Optional[str], what: str) -> None:
-    if path is None:
-        return
-    directory = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(directory) or not os.access(directory, os.W_OK):
-        raise ConfigError(what, 'must be a path in a writable folder', path)
-
-
 def _command_run(arguments: argparse.Namespace) -> int:
-    _check_output(arguments.plot, '--plot')
-    _check_output(arguments.record, '--record')
+    check_output('--plot', arguments.plot, '.png')
+    check_output('--record', arguments.record, '.mcap')
     try:
         scenario = get_scenario(arguments.scenario, seed=arguments.seed)
     except ScenarioError as error:
         raise ConfigError('--scenario', str(error)) from None
-    flat = read_params_file(arguments.config)
-    if arguments.mode:
-        flat['controller.mode'] = arguments.mode
-    try:
-        params = params_from_flat(flat)
-    except ConfigError as error:
-        raise error.with_source(arguments.config) from None
-    plant_flat = None
-    if arguments.plant_config:
-        load_params(arguments.plant_config)
-        plant_flat = read_params_file(arguments.plant_config)
+    flat, params = load_config(arguments.config,
+                               {'controller.mode': arguments.mode} if arguments.mode else None)
+    plant_flat = load_config(arguments.plant_config)[0] if arguments.plant_config else None
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     started = time.monotonic()
     record = run_nodes(params, flat, scenario, realtime=arguments.realtime,

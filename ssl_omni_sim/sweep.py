@@ -27,11 +27,11 @@ import math
 import multiprocessing
 import os
 import sys
-import tempfile
 import time
 from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
+from ssl_omni_control.cli_args import check_output, finite_positive
 from ssl_omni_control.params import (ConfigError, DOUBLE, INTEGER, OmniParams, params_from_flat,
                                      read_params_file, SPECS_BY_NAME)
 from ssl_omni_sim.envelope import compute_envelope
@@ -213,58 +213,6 @@ def positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f'must be at least 1, got {text!r}')
     return value
-
-
-def finite_positive(text: str) -> float:
-    """Return ``text`` as a finite number > 0, for argparse."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'must be a number, got {text!r}') from None
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f'must be a finite number > 0, got {text!r}')
-    return value
-
-
-def writable_file(text: str, extension: str = '') -> str:
-    """
-    Return ``text`` if a file can be written there (checked up front, by really trying).
-
-    Raises
-    ------
-    ValueError
-        If the name does not end in ``extension`` (when given), names a directory, its
-        directory does not exist, or a file cannot be created or overwritten there.
-
-    """
-    path = os.path.abspath(text)
-    if extension and not text.lower().endswith(extension):
-        raise ValueError(f'must be a file name ending in {extension}, got {text!r}')
-    if os.path.isdir(path):
-        raise ValueError(f'must be a file, not a directory: {text!r}')
-    folder = os.path.dirname(path)
-    if not os.path.isdir(folder):
-        raise ValueError(f'must be in an existing directory, got {text!r}')
-    try:
-        if os.path.exists(path):
-            with open(path, 'ab'):
-                pass
-        else:
-            with tempfile.NamedTemporaryFile(dir=folder, prefix='.ssl_omni_'):
-                pass
-    except OSError as error:
-        raise ValueError(f'must be writable ({error.strerror}): {text!r}') from None
-    return text
-
-
-def check_output(option: str, text: Optional[str], extension: str = '') -> None:
-    """Raise ValueError naming ``option`` if ``text`` cannot be written (None passes)."""
-    if text is None:
-        return
-    try:
-        writable_file(text, extension)
-    except ValueError as error:
-        raise ValueError(f'argument {option}: {error}') from None
 
 
 # --- variants and their validation ---------------------------------------------------------

@@ -96,8 +96,11 @@ def test_recording_opens_with_an_independent_reader(runs):
 
 @pytest.mark.parametrize('arguments, message', [
     (('--scenario', 'zigzag'), "unknown scenario 'zigzag'"),
-    (('--scenario', 'step', '--plot', '/nonexistent/folder/x.png'), 'writable folder'),
-    (('--scenario', 'step', '--record', '/nonexistent/x.mcap'), 'writable folder'),
+    (('--scenario', 'step', '--plot', '/nonexistent/folder/x.png'),
+     'argument --plot: must be in an existing directory'),
+    (('--scenario', 'step', '--record', '/nonexistent/x.mcap'),
+     'argument --record: must be in an existing directory'),
+    (('--scenario', 'step', '--record', 'run.txt'), 'must be a file name ending in .mcap'),
 ])
 def test_bad_input_exit_2_before_work(arguments, message):
     """An unknown scenario or an unwritable output: exit 2, one line, nothing started."""

@@ -1,0 +1,95 @@
+"""
+Argument checks shared by every ``ssl_omni`` subcommand, so each is written once.
+
+Each one fails before any work starts, with a message that names the value and the rule; the
+command line turns it into one line on stderr and exit code 2.
+"""
+
+import argparse
+import math
+import os
+import tempfile
+from typing import Any, Dict, Mapping, Optional, Tuple
+
+from ssl_omni_control.params import ConfigError, OmniParams, params_from_flat, read_params_file
+
+
+def finite_positive(text: str) -> float:
+    """Return ``text`` as a finite number > 0 (an argparse type)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'must be a number, got {text!r}') from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f'must be a finite number > 0, got {text!r}')
+    return value
+
+
+def writable_file(text: str, extension: str = '') -> str:
+    """
+    Return ``text`` if a file can be written there (checked up front, by really trying).
+
+    A real attempt, not ``os.access``: it also catches read-only file systems, and root.
+
+    Raises
+    ------
+    ValueError
+        If the name does not end in ``extension`` (when given), names a directory, its
+        directory does not exist, or a file cannot be created or overwritten there.
+
+    """
+    path = os.path.abspath(text)
+    if extension and not text.lower().endswith(extension):
+        raise ValueError(f'must be a file name ending in {extension}, got {text!r}')
+    if os.path.isdir(path):
+        raise ValueError(f'must be a file, not a directory: {text!r}')
+    folder = os.path.dirname(path)
+    if not os.path.isdir(folder):
+        raise ValueError(f'must be in an existing directory, got {text!r}')
+    try:
+        if os.path.exists(path):
+            with open(path, 'ab'):
+                pass
+        else:
+            with tempfile.NamedTemporaryFile(dir=folder, prefix='.ssl_omni_'):
+                pass
+    except OSError as error:
+        raise ValueError(f'must be writable ({error.strerror}): {text!r}') from None
+    return text
+
+
+def writable_png(text: str) -> str:
+    """Return ``text`` if a PNG can be written there (an argparse type)."""
+    try:
+        return writable_file(text, '.png')
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def check_output(option: str, text: Optional[str], extension: str = '') -> None:
+    """Raise ValueError naming ``option`` if ``text`` cannot be written (None passes)."""
+    if text is None:
+        return
+    try:
+        writable_file(text, extension)
+    except ValueError as error:
+        raise ValueError(f'argument {option}: {error}') from None
+
+
+def load_config(path: str, overrides: Optional[Mapping[str, Any]] = None
+                ) -> Tuple[Dict[str, Any], OmniParams]:
+    """
+    Read a params file, apply command-line ``overrides``, validate; return (flat, params).
+
+    Raises
+    ------
+    ConfigError
+        For the file or the first invalid parameter, with the file's name.
+
+    """
+    flat = read_params_file(path)
+    flat.update(overrides or {})
+    try:
+        return flat, params_from_flat(flat)
+    except ConfigError as error:
+        raise error.with_source(path) from None
