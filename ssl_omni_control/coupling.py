@@ -101,9 +101,11 @@ def coupling_figures(model: OmniModel, *, bandwidth_hz: float = 20.0,
     """
     Return the coupling figures of ``model`` over 0.1 Hz to ``bandwidth_hz``.
 
-    The verdict is ``'weak'`` when every mode's inertia is within 10% of I'_d (an
-    inertia-corrected SISO loop keeps its design bandwidth in every direction), ``'strong'``
-    when one is off by more than 50%, ``'moderate'`` between.
+    The verdict is ``'weak'`` when the inertia of every mode the robot moves in is within 10%
+    of I'_d (an inertia-corrected SISO loop keeps its design bandwidth in every direction of
+    travel), ``'strong'`` when one is off by more than 50%, ``'moderate'`` between. The
+    wheels-fighting mode of MODEL_NOTES P2 is left out of the verdict and listed with the
+    others.
     """
     if not bandwidth_hz > 0.1:
         raise ValueError(f'bandwidth_hz must be > 0.1 Hz, got {bandwidth_hz}')
@@ -126,7 +128,11 @@ def coupling_figures(model: OmniModel, *, bandwidth_hz: float = 20.0,
         rga_diagonal.append(np.real(np.diag(rga)))
         deviation = max(deviation, float(np.max(np.abs(rga - identity))))
         conditions.append(float(np.linalg.cond(response)))
-    spread = float(np.max(np.abs(corrected['relative_inertia'] - 1.0)))
+    # The verdict looks at the modes the robot moves in; the wheels-fighting mode (P2) is
+    # reported beside it: no-slip tracking does not excite it, but it is the light one that
+    # rings first when the loop has delay.
+    moving = corrected['null_share'] <= 0.5
+    spread = float(np.max(np.abs(corrected['relative_inertia'][moving] - 1.0)))
     if spread < WEAK_MODE_DEVIATION:
         verdict = 'weak'
     elif spread > STRONG_MODE_DEVIATION:

@@ -30,7 +30,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile
+from rclpy.qos import qos_profile_sensor_data, QoSProfile
 from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -87,8 +87,11 @@ class ScenarioDriver(Node):
                     '/wheel_current_commands': self._on_currents,
                     '/reference_twist': self._on_reference, '/odom': self._on_odometry}
         for topic, handler in handlers.items():
-            self.create_subscription(TOPICS[topic], topic, self._raw(topic, handler),
-                                     RECORD_QOS, raw=True)
+            # Off lockstep the plant streams wheel_states best effort; match it.
+            qos = (qos_profile_sensor_data if topic == '/wheel_states' and not lockstep
+                   else RECORD_QOS)
+            self.create_subscription(TOPICS[topic], topic, self._raw(topic, handler), qos,
+                                     raw=True)
 
     def _raw(self, topic, handler):
         message_class = TOPICS[topic]
@@ -117,7 +120,10 @@ class ScenarioDriver(Node):
     def finished(self) -> bool:
         """Return whether the state at the end of the scenario has come in whole."""
         final = self._final_ns
-        return final is not None and final in self.states and final in self.odometry
+        if final is None:
+            return False
+        # In real time a sample may be lost; in lockstep none is, and the last must be in.
+        return not self._lockstep or (final in self.states and final in self.odometry)
 
     def _send_command(self, stamp_ns: int) -> None:
         twist = self._scenario.command_at(stamp_ns * 1e-9)
@@ -259,9 +265,11 @@ def _assemble(driver: ScenarioDriver, params: OmniParams, scenario: Scenario, la
     limit = params.motor.max_current
     applied = np.array([state[2] for state in states])
     speeds = np.array([state[1] for state in states])
-    # Saturated: scaled to the current limit by the controller, or voltage-limited.
-    saturated = ((np.max(np.abs(currents), axis=1) >= limit * (1 - 1e-12))
-                 | (np.max(np.abs(applied - np.clip(currents, -limit, limit)), axis=1) > 1e-9))
+    # Saturated: scaled to the current limit by the controller, or voltage-limited (the driver
+    # applied less than the command it answered; only in lockstep is that pairing known).
+    saturated = np.max(np.abs(currents), axis=1) >= limit * (1 - 1e-12)
+    if exact:
+        saturated |= np.max(np.abs(applied - np.clip(currents, -limit, limit)), axis=1) > 1e-9
     model = OmniModel(params)
     return RunRecord(
         scenario=scenario.name, mode=params.controller.mode, period=period,

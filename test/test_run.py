@@ -29,7 +29,7 @@ segments:
 
 def _run(*arguments):
     return subprocess.run([sys.executable, '-m', 'ssl_omni_control.cli', 'run', *arguments],
-                          capture_output=True, text=True, timeout=240, cwd=ROOT)
+                          capture_output=True, text=True, timeout=120, cwd=ROOT)
 
 
 @pytest.fixture(scope='module')
@@ -117,3 +117,18 @@ def test_malformed_scenario_file(tmp_path):
     result = _run('--config', REPORT_CONFIG, '--scenario', str(path))
     assert result.returncode == 2
     assert 'twist needs 3 numbers' in result.stderr
+
+
+def test_realtime_run_tracks(tmp_path):
+    """--realtime runs the nodes on their timers, paced to the wall clock, and still tracks."""
+    scenario = tmp_path / 'short.yaml'
+    scenario.write_text(SCENARIO)
+    result = _run('--config', REPORT_CONFIG, '--scenario', str(scenario), '--json',
+                  '--realtime')
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report['duration'] == pytest.approx(0.6)
+    # Over DDS in real time the loop has a few periods of delay and loses samples now and
+    # then: the tracking is looser than in lockstep, but the robot follows.
+    assert max(report['rms_error'][:2]) < 0.05
+    assert report['saturated_fraction'] < 0.05
