@@ -25,6 +25,20 @@ def finite_positive(text: str) -> float:
     return value
 
 
+def integer_at_least(minimum: int):
+    """Return an argparse type: ``text`` as an integer >= ``minimum``."""
+    def integer(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f'must be an integer, got {text!r}') from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f'must be >= {minimum}, got {text!r}')
+        return value
+    integer.__name__ = f'integer >= {minimum}'
+    return integer
+
+
 def writable_file(text: str, extension: str = '') -> str:
     """
     Return ``text`` if a file can be written there (checked up front, by really trying).

@@ -40,6 +40,7 @@ import textwrap
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
+from ssl_omni_control.cli_args import integer_at_least
 from ssl_omni_control.coupling import coupling_figures, CouplingFigures
 from ssl_omni_control.dynamics import OmniModel
 from ssl_omni_control.params import SPECS_BY_NAME
@@ -644,17 +645,6 @@ def plot_study(path: str, study: Sequence[StudyPoint], scenarios: Mapping[str, S
 # --- ssl_omni compare -----------------------------------------------------------------------
 
 
-def non_negative_int(text: str) -> int:
-    """Return ``text`` as an integer >= 0, for argparse."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'must be an integer, got {text!r}') from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f'must be >= 0, got {text!r}')
-    return value
-
-
 def load_scenarios(names: Sequence[str], seed: Optional[int]) -> Dict[str, Scenario]:
     """Return the scenarios by the names given (each once); raise ScenarioError if unknown."""
     if len(set(names)) != len(names):
@@ -721,7 +711,7 @@ def add_parser(commands) -> argparse.ArgumentParser:
                         default=DEFAULT_PLANT_MODEL,
                         help="plant of the study (default rigid_body: not the controllers' "
                              'model)')
-    parser.add_argument('--lqr-delay-steps', type=non_negative_int,
+    parser.add_argument('--lqr-delay-steps', type=integer_at_least(0),
                         default=DEFAULT_LQR_DELAY_STEPS, metavar='N',
                         help='loop delay the LQR is designed for (default '
                              f'{DEFAULT_LQR_DELAY_STEPS}: the lockstep loop closes within one '

@@ -31,7 +31,7 @@ import time
 from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
-from ssl_omni_control.cli_args import check_output, finite_positive
+from ssl_omni_control.cli_args import check_output, finite_positive, integer_at_least
 from ssl_omni_control.params import (ConfigError, DOUBLE, INTEGER, OmniParams, params_from_flat,
                                      read_params_file, SPECS_BY_NAME)
 from ssl_omni_sim.envelope import compute_envelope
@@ -204,15 +204,8 @@ def range_argument(text: str) -> ParamRange:
         raise argparse.ArgumentTypeError(str(error)) from None
 
 
-def positive_int(text: str) -> int:
-    """Return ``text`` as an integer >= 1, for argparse."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'must be an integer, got {text!r}') from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f'must be at least 1, got {text!r}')
-    return value
+#: --points and --jobs: at least one.
+positive_int = integer_at_least(1)
 
 
 # --- variants and their validation ---------------------------------------------------------

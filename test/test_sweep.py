@@ -196,7 +196,7 @@ BAD_INPUTS = {
                               'robot.mass=2:3', '--param', 'robot.inertia=0.004:0.01',
                               '--plot', '{tmp}/p.png'], 'needs 1 or 2 --param'),
     'no --param': ([], 'the following arguments are required: --param'),
-    'bad --jobs': (['--param', 'motor.gear_ratio=2:3', '--jobs', '0'], 'at least 1'),
+    'bad --jobs': (['--param', 'motor.gear_ratio=2:3', '--jobs', '0'], 'must be >= 1'),
     'unwritable --out': (['--param', 'motor.gear_ratio=2:3', '--out', '/no/such/dir/x.csv'],
                          'argument --out: must be in an existing directory'),
     '--out a directory': (['--param', 'motor.gear_ratio=2:3', '--out', '{tmp}'],
