@@ -302,9 +302,10 @@ def _plant_command(*overrides: str) -> List[str]:
     return command
 
 
-def _controller_command() -> List[str]:
+def _controller_command(trigger: str = 'timer') -> List[str]:
     return [os.path.join(BIN, 'omni_controller'), '--ros-args', '--params-file',
-            REPORT_CONFIG, '-p', f'controller.rate_hz:={RATE_HZ}']
+            REPORT_CONFIG, '-p', f'controller.rate_hz:={RATE_HZ}',
+            '-p', f'controller.trigger:={trigger}']
 
 
 def _echo_command(rate_hz: Optional[float] = None, namespace: str = '') -> List[str]:
@@ -389,11 +390,11 @@ def _free_running(context, environment, folder, seconds) -> float:
     return steps
 
 
-def _closed_loop(context, environment, folder, seconds, settle) -> dict:
+def _closed_loop(context, environment, folder, seconds, settle, trigger='timer') -> dict:
     with _session(context, environment, folder) as session:
         session.processes.start('omni_plant', _plant_command(f'plant.rate_hz:={RATE_HZ}',
                                                              'plant.real_time_factor:=1.0'))
-        session.processes.start('omni_controller', _controller_command())
+        session.processes.start('omni_controller', _controller_command(trigger))
         session.processes.start('echo', _echo_command(namespace=ECHO_NAMESPACE))
         session.clock_sample()
         session.wait_for_reports(CONTROLLER_STATUS)
@@ -469,6 +470,8 @@ def run(quick: bool = False) -> List[Figure]:
         with tempfile.TemporaryDirectory(prefix='bench_nodes_') as folder:
             free = _free_running(context, environment, folder, free_seconds)
             loop = _closed_loop(context, environment, folder, seconds, settle)
+            triggered = _closed_loop(context, environment, folder, seconds, settle,
+                                     trigger='feedback')
             floor = _timer_floor(context, environment, folder, seconds, settle)
     finally:
         rclpy.try_shutdown(context=context)
@@ -501,4 +504,14 @@ def run(quick: bool = False) -> List[Figure]:
                floor['cpu']['echo'], TIMER_FLOOR),
         Figure('CPU of other processes on the machine, closed loop', loop['others'],
                '% core'),
+        Figure('controller.trigger feedback: plant node rate (/clock)',
+               triggered['plant_rate'], 'steps/s', target=TARGET_RATE),
+        Figure('controller.trigger feedback: controller achieved rate', triggered['rate'],
+               'Hz', target=TARGET_RATE),
+        Figure('controller.trigger feedback: period jitter p99', triggered['p99'], us),
+        Figure('controller.trigger feedback: cmd_vel -> currents latency p50',
+               triggered['latency'][0] * 1e3, 'ms', triggered['echo_latency'][0] * 1e3,
+               ECHO_FLOOR),
+        Figure('controller.trigger feedback: omni_controller CPU',
+               triggered['cpu']['omni_controller'], '% core'),
     ]

@@ -12,8 +12,10 @@ keeps the time, publishes and reports. Topics (relative names, so they follow a 
   reference in ``base_link``) with each command, and ``diagnostics``
   (diagnostic_msgs/DiagnosticArray) at 1 Hz.
 
-With ``controller.lockstep`` there is no control timer: each wheel_states message is answered
-once, when the cmd_vel stamped at its time has arrived, and both stamps are the time.
+With ``controller.trigger: feedback`` each wheel_states message triggers a control step instead
+of a timer. With ``controller.lockstep`` there is no control timer either: each wheel_states
+message is answered once, when the cmd_vel stamped at its time has arrived, and both stamps
+are the time.
 """
 
 import collections
@@ -66,6 +68,7 @@ class OmniControllerNode(Node):
         self._periods = collections.deque(maxlen=JITTER_WINDOW)
         self._last_wall = None
         self._lockstep = params.controller.lockstep
+        self._on_feedback = params.controller.trigger == 'feedback' and not self._lockstep
         self._pending_state_time: Optional[float] = None
         self._answered_time = -math.inf
         self._command_stamp = -math.inf
@@ -92,7 +95,7 @@ class OmniControllerNode(Node):
             self._reference_publisher = self.create_publisher(TwistStamped, 'reference_twist',
                                                               command_qos)
         self._diagnostics_publisher = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
-        if not self._lockstep:
+        if not (self._lockstep or self._on_feedback):
             self.create_timer(1.0 / params.controller.rate_hz, self._on_control_timer,
                               callback_group=control)
         self.create_timer(DIAGNOSTICS_PERIOD, self._on_diagnostics_timer)
@@ -154,6 +157,8 @@ class OmniControllerNode(Node):
         if self._lockstep:
             self._pending_state_time = stamp
             self._answer_state()
+        elif self._on_feedback:
+            self._on_control_timer()
 
     def _answer_state(self) -> None:
         # Lockstep: answer the waiting state once the command for its time is in.

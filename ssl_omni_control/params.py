@@ -208,6 +208,10 @@ PARAMETER_SPECS: Tuple[ParamSpec, ...] = (
           'wheel_states older than this means zero current.', POSITIVE, read_only=False),
     _spec('controller.use_stamped_cmd_vel', BOOL, False, '',
           'Subscribe geometry_msgs/TwistStamped instead of Twist.'),
+    _spec('controller.trigger', STRING, 'timer', '',
+          "'timer': a control step every 1/rate_hz; 'feedback': one control step for each "
+          'wheel_states message (half the wake-ups when the plant or robot streams at the '
+          'control rate).', choices=('timer', 'feedback')),
     _spec('controller.publish_reference', BOOL, False, '',
           'Publish the limited reference twist on reference_twist every control step (costs '
           'about a fifth of the control callback; ssl_omni run turns it on).'),
@@ -313,6 +317,7 @@ class ControllerParams:
     cmd_vel_timeout: float
     feedback_timeout: float
     use_stamped_cmd_vel: bool
+    trigger: str
     publish_reference: bool
     lockstep: bool
 

@@ -250,3 +250,21 @@ def test_lockstep_answers_each_state_once():
             spin_until(executor, lambda: False, timeout=0.3)
             assert len(peer.currents) == 1
             assert np.sign(peer.currents[0]).tolist() == [-1.0, -1.0, 1.0, 1.0]
+
+
+def test_feedback_trigger_answers_every_state():
+    """With controller.trigger feedback, each wheel_states message gives one command."""
+    with ros_context() as context:
+        node = OmniControllerNode(context=context, cli_args=[
+            '--ros-args', '--params-file', REPORT_CONFIG, '-p', 'controller.trigger:=feedback'])
+        peer = Peer(context=context)
+        with executor_with(context, node, peer) as executor:
+            assert spin_until(executor, lambda: peer.count_subscribers('wheel_states') > 0)
+            spin_until(executor, lambda: False, timeout=0.2)
+            assert peer.currents == []  # no timer: nothing without feedback
+            for _ in range(5):
+                peer.publish_states([0.0] * 4)
+                spin_until(executor, lambda: False, timeout=0.05)
+            assert spin_until(executor, lambda: len(peer.currents) == 5)
+            spin_until(executor, lambda: False, timeout=0.2)
+            assert len(peer.currents) == 5
