@@ -29,6 +29,7 @@ def run(quick: bool = False) -> List[Figure]:
     models = calls_per_second(lambda: OmniModel(params), seconds=seconds, batch=5)
     return [
         Figure('controller core step (command, feedback, step)', 1e6 / steps, 'us'),
-        Figure('LQR design (8-state DARE)', 1e3 / designs, 'ms'),
+        Figure(f'LQR design ({4 * (2 + params.controller.lqr.delay_steps)}-state DARE, '
+               f'delay_steps {params.controller.lqr.delay_steps})', 1e3 / designs, 'ms'),
         Figure('model build (all matrices of eqs. 1-26)', 1e3 / models, 'ms'),
     ]

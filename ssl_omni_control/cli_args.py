@@ -90,10 +90,12 @@ def check_output(option: str, text: Optional[str], extension: str = '') -> None:
         raise ValueError(f'argument {option}: {error}') from None
 
 
-def load_config(path: str, overrides: Optional[Mapping[str, Any]] = None
-                ) -> Tuple[Dict[str, Any], OmniParams]:
+def load_config(path: str, overrides: Optional[Mapping[str, Any]] = None, *,
+                node_name: str = '') -> Tuple[Dict[str, Any], OmniParams]:
     """
     Read a params file, apply command-line ``overrides``, validate; return (flat, params).
+
+    With ``node_name``, that node's block is merged over ``/**`` as ``--params-file`` does.
 
     Raises
     ------
@@ -101,7 +103,7 @@ def load_config(path: str, overrides: Optional[Mapping[str, Any]] = None
         For the file or the first invalid parameter, with the file's name.
 
     """
-    flat = read_params_file(path)
+    flat = read_params_file(path, node_name)
     flat.update(overrides or {})
     try:
         return flat, params_from_flat(flat)

@@ -13,7 +13,6 @@ import sys
 from typing import Dict, List
 
 from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
-from mcap.writer import Writer
 
 #: Separates the definitions of dependent types, as rosbag2 and the MCAP ros2msg profile do.
 SEPARATOR = '=' * 80
@@ -89,6 +88,8 @@ class McapRecorder:
     """Writes serialized messages of a few topics to one MCAP file."""
 
     def __init__(self, path: str, topics: Dict[str, type]):
+        # Imported here: only --record needs the mcap package.
+        from mcap.writer import Writer
         self._stream = open(path, 'wb')
         self._writer = Writer(self._stream)
         self._writer.start(profile='ros2', library='ssl_omni_control')

@@ -292,9 +292,12 @@ def _command_run(arguments: argparse.Namespace) -> int:
         scenario = get_scenario(arguments.scenario, seed=arguments.seed)
     except ScenarioError as error:
         raise ConfigError('--scenario', str(error)) from None
+    # Each node reads /** and its own block, as with --params-file.
     flat, params = load_config(arguments.config,
-                               {'controller.mode': arguments.mode} if arguments.mode else None)
-    plant_flat = load_config(arguments.plant_config)[0] if arguments.plant_config else None
+                               {'controller.mode': arguments.mode} if arguments.mode else None,
+                               node_name='omni_controller')
+    plant_flat = load_config(arguments.plant_config or arguments.config,
+                             node_name='omni_plant')[0]
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     started = time.monotonic()
     record = run_nodes(params, flat, scenario, realtime=arguments.realtime,

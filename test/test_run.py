@@ -132,3 +132,22 @@ def test_realtime_run_tracks(tmp_path):
     # then: the tracking is looser than in lockstep, but the robot follows.
     assert max(report['rms_error'][:2]) < 0.05
     assert report['saturated_fraction'] < 0.05
+
+
+def test_plant_block_gives_the_plant_other_robot_values(tmp_path):
+    """An omni_plant: block in the file gives the plant its own mass, as --params-file does."""
+    scenario_path = tmp_path / 'short.yaml'
+    scenario_path.write_text(SCENARIO)
+    text = open(REPORT_CONFIG, encoding='utf-8').read()
+    text += 'omni_plant:\n  ros__parameters:\n    robot:\n      mass: 3.5\n'
+    config = tmp_path / 'heavy_plant.yaml'
+    config.write_text(text)
+    result = _run('--config', str(config), '--scenario', str(scenario_path), '--json')
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    scenario = load_scenario_file(str(scenario_path))
+    heavy = params_from_flat(default_flat(**{'robot.mass': 3.5}))
+    headless = analyse(run_lockstep(params_from_flat(default_flat()), scenario,
+                                    plant_params=heavy, command_rate_hz=1000.0),
+                       scenario).as_dict()
+    np.testing.assert_allclose(report['rms_error'], headless['rms_error'], rtol=1e-9)
