@@ -496,8 +496,9 @@ def _format_vary(study: Sequence[StudyPoint], vary: ParamRange) -> List[str]:
                          + f'  {_times(row["gap"][condition]):>8s}')
         first, last = rows[0], rows[-1]
         lines.append(f'  the gap goes from {_times(first["gap"][condition])} to '
-                     f'{_times(last["gap"][condition])} as the largest mode deviation goes '
-                     f'from {first["mode_deviation"]:.3f} to {last["mode_deviation"]:.3f}')
+                     f'{_times(last["gap"][condition])} as the largest H_ik/H_ii goes '
+                     f'from {first["max_inertia_ratio"]:.3f} to '
+                     f'{last["max_inertia_ratio"]:.3f}')
     return lines
 
 
