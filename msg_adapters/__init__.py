@@ -8,7 +8,7 @@ from msg_adapters.odometry import odometry_to_arrays, pose_twist_to_odometry
 from msg_adapters.stamps import seconds_to_time, time_to_seconds
 from msg_adapters.wheels import (
     array_to_float64_multi_array, arrays_to_joint_state, float64_multi_array_to_array,
-    joint_state_to_arrays, wheel_joint_names)
+    joint_state_to_arrays, update_joint_state, wheel_joint_names)
 
 __all__ = [
     'MessageError',
@@ -25,6 +25,7 @@ __all__ = [
     'time_to_seconds',
     'twist_stamped_to_array',
     'twist_to_array',
+    'update_joint_state',
     'wheel_joint_names',
     'yaw_to_quaternion',
 ]

@@ -180,6 +180,32 @@ def arrays_to_joint_state(names: Sequence[str], positions: Sequence[float],
     return msg
 
 
+def update_joint_state(msg: JointState, positions: Sequence[float],
+                       velocities: Sequence[float], efforts: Optional[Sequence[float]],
+                       stamp: Stamp) -> JointState:
+    """
+    Refill a ``JointState`` made by :func:`arrays_to_joint_state` for its names; return it.
+
+    For a publisher at the control rate: the names stay, the stamp and the arrays are checked
+    and replaced as :func:`arrays_to_joint_state` does. Nothing changes if a check fails.
+
+    Raises
+    ------
+    MessageError
+        If any argument is invalid.
+
+    """
+    expect_message(msg, JointState, 'JointState')
+    n = len(msg.name)
+    position = array.array('d', vector(positions, n, 'JointState.position'))
+    velocity = array.array('d', vector(velocities, n, 'JointState.velocity'))
+    effort = (array.array('d', vector(efforts, n, 'JointState.effort'))
+              if efforts is not None else array.array('d'))
+    write_stamp(msg.header.stamp, stamp, 'JointState.header.stamp')
+    msg.position, msg.velocity, msg.effort = position, velocity, effort
+    return msg
+
+
 def _names(names: object, where: str) -> List[str]:
     """Return joint names as a new list after checking they are distinct non-empty strings."""
     if isinstance(names, str) or not isinstance(names, Sequence):

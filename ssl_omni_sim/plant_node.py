@@ -22,7 +22,8 @@ import time
 from typing import Optional
 
 from msg_adapters import (arrays_to_joint_state, float64_multi_array_to_array, MessageError,
-                          pose_twist_to_odometry, seconds_to_time, wheel_joint_names)
+                          pose_twist_to_odometry, seconds_to_time, update_joint_state,
+                          wheel_joint_names)
 from nav_msgs.msg import Odometry
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
@@ -60,6 +61,10 @@ class OmniPlantNode(Node):
         params = self._config.params
         self._plant = OmniPlant(params)
         self._names = wheel_joint_names(params.robot.wheel_count)
+        # Published every step: one message of each, refilled (building one costs more).
+        zeros = [0.0] * len(self._names)
+        self._states_msg = arrays_to_joint_state(self._names, zeros, zeros, zeros, 0.0)
+        self._clock_msg = ClockMsg()
         self._odom_every = max(1, round(params.plant.rate_hz / params.plant.odom_rate_hz))
         self._step_count = 0
         self._last_rejection = ''
@@ -167,9 +172,9 @@ class OmniPlantNode(Node):
         self._last_sample = sample
         stamp = seconds_to_time(sample.time)
         try:
-            states = arrays_to_joint_state(self._names, sample.wheel_angles,
-                                           sample.measured_wheel_speeds,
-                                           sample.applied_currents, stamp)
+            states = update_joint_state(self._states_msg, sample.wheel_angles,
+                                        sample.measured_wheel_speeds, sample.applied_currents,
+                                        stamp)
             odometry = None
             if self._step_count % self._odom_every == 0:
                 odometry = pose_twist_to_odometry(sample.pose, sample.body_twist, stamp)
@@ -178,7 +183,8 @@ class OmniPlantNode(Node):
             self.get_logger().error(f'plant state not published: {error}',
                                     throttle_duration_sec=WARN_THROTTLE)
             return
-        self._clock_publisher.publish(ClockMsg(clock=stamp))
+        self._clock_msg.clock = stamp
+        self._clock_publisher.publish(self._clock_msg)
         self._states_publisher.publish(states)
         if odometry is not None:
             self._odom_publisher.publish(odometry)

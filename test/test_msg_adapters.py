@@ -14,8 +14,8 @@ from msg_adapters import (
     array_to_float64_multi_array, array_to_twist, array_to_twist_stamped,
     arrays_to_joint_state, float64_multi_array_to_array, joint_state_to_arrays, MessageError,
     odometry_to_arrays, pose_twist_to_odometry, quaternion_to_yaw, seconds_to_time,
-    time_to_seconds, twist_stamped_to_array, twist_to_array, wheel_joint_names,
-    yaw_to_quaternion)
+    time_to_seconds, twist_stamped_to_array, twist_to_array, update_joint_state,
+    wheel_joint_names, yaw_to_quaternion)
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
@@ -805,3 +805,19 @@ def test_messages_pass_the_generated_field_checks():
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == 'ok'
+
+
+def test_update_joint_state_refills_in_place():
+    """update_joint_state keeps the names and replaces stamp and arrays, checked."""
+    msg = arrays_to_joint_state(WHEELS, [0.0] * 4, [0.0] * 4, [0.0] * 4, 0.0)
+    same = update_joint_state(msg, [1.0, 2.0, 3.0, 4.0], [5.0, 6.0, 7.0, 8.0], None, 2.5)
+    assert same is msg
+    assert list(msg.name) == WHEELS
+    assert list(msg.position) == [1.0, 2.0, 3.0, 4.0]
+    assert list(msg.velocity) == [5.0, 6.0, 7.0, 8.0]
+    assert list(msg.effort) == []
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (2, 500_000_000)
+    with pytest.raises(MessageError, match='JointState.velocity'):
+        update_joint_state(msg, [0.0] * 4, [0.0, NAN, 0.0, 0.0], None, 3.0)
+    assert list(msg.velocity) == [5.0, 6.0, 7.0, 8.0]
+    assert msg.header.stamp.sec == 2
