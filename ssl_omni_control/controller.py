@@ -125,17 +125,18 @@ class OmniController:
         #     + (C_j omega_ref + H_j omega_ref') / k_j            (feedforward of eq. 21)
         # as one row block per term of X = [omega_ref; omega_ref'; omega; z; history].
         gains, model, count = setup.gains, self.model, self._count
-        reference_gain = np.array(gains.proportional)
+        error_gain = gains.proportional @ gains.error_map   # K_p E
+        reference_gain = np.array(error_gain)
         acceleration_gain = np.zeros_like(reference_gain)
         if setup.params.controller.feedforward:
             reference_gain = reference_gain + model.C_j / model.k_j
             acceleration_gain = model.H_j / model.k_j
-        gain = np.hstack((reference_gain, acceleration_gain, -gains.proportional,
+        gain = np.hstack((reference_gain, acceleration_gain, -error_gain,
                           gains.integral, -gains.delay))
-        # The rows below the gain give the integrator's increment T (omega_ref - omega).
+        # The rows below the gain give the integrator's increment T E (omega_ref - omega).
         increment = np.zeros_like(gain)
-        increment[:, :count] = gains.period * np.eye(count)
-        increment[:, 2 * count:3 * count] = -gains.period * np.eye(count)
+        increment[:, :count] = gains.period * gains.error_map
+        increment[:, 2 * count:3 * count] = -gains.period * gains.error_map
         self._gain = np.vstack((gain, increment))
         size = 4 * count + gains.delay.shape[1]
         if self._state.shape[0] != size:

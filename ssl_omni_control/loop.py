@@ -3,15 +3,17 @@ The wheel-speed feedback law both designs share, and its closed-loop analysis.
 
 Both the per-wheel PI loops and the LQR come down to one discrete law at period T::
 
-    e_k = omega_ref,k - omega_k
+    e_k = E (omega_ref,k - omega_k)
     j_k = j_ff,k + K_p e_k + K_i z_k - Σ_m K_m j_{k-m},     z_{k+1} = z_k + T e_k
 
 with K_p [A per rad/s], K_i [A per rad] and K_m [1] n-by-n matrices (diagonal for SISO, which
-has no K_m). The last sum is the LQR's compensation of a loop delay of d control periods
+has no K_m). E is the error map: the identity, or for SISO's ``body_consistent`` feedback the
+projector M M⁺ onto range(M), so the loops never see the wheels-fighting mode (P2). The
+last sum is the LQR's compensation of a loop delay of d control periods
 (``controller.lqr.delay_steps``): the commands still on their way to the motors, j_{k-1} ..
 j_{k-d}. The plant in error coordinates is the exact ZOH model of eq. (21) behind that delay,
 so the closed loop on the coupled model is ``x_{k+1} = (A_aug - B_aug K) x_k`` with
-x = [omega - omega_ref; z; j_{k-1}; ...; j_{k-d}] and K = [K_p, -K_i, K_1, ..., K_d].
+x = [omega - omega_ref; z; j_{k-1}; ...; j_{k-d}] and K = [K_p E, -K_i, K_1, ..., K_d].
 """
 
 from dataclasses import dataclass, field
@@ -35,6 +37,8 @@ class LoopGains:
         K_p [A*s/rad] and K_i [A/rad] of the module's law.
     delay : ndarray, shape (n, d n)
         [K_1, ..., K_d] on the last d commands; shape (n, 0) for a design without delay.
+    error_map : ndarray, shape (n, n)
+        E of the module's law (default: the identity).
     period : float
         Control period T [s] the gains were designed for.
     details : dict
@@ -48,12 +52,15 @@ class LoopGains:
     period: float
     details: Dict[str, object] = field(default_factory=dict, compare=False)
     delay: np.ndarray = None
+    error_map: np.ndarray = None
 
     def __post_init__(self):
         count = np.shape(self.proportional)[0]
         if self.delay is None:
             object.__setattr__(self, 'delay', np.zeros((count, 0)))
-        for name in ('proportional', 'integral', 'delay'):
+        if self.error_map is None:
+            object.__setattr__(self, 'error_map', np.eye(count))
+        for name in ('proportional', 'integral', 'delay', 'error_map'):
             value = np.array(getattr(self, name), dtype=float)
             columns = value.shape[1] if value.ndim == 2 else -1
             if value.ndim != 2 or value.shape[0] != count or \
@@ -113,11 +120,25 @@ def closed_loop_poles(model: OmniModel, gains: LoopGains,
     a_aug, b_aug = augmented_model(model, gains.period, max(design, actual))
     if actual != max(design, actual) or (actual == 0 and design > 0):
         a_aug, b_aug = _redirect_input(model, gains.period, a_aug, b_aug, actual, count)
+    a_aug[count:2 * count, :count] = -gains.period * gains.error_map
     feedback = np.zeros((count, a_aug.shape[0]))
-    feedback[:, :count] = gains.proportional
+    feedback[:, :count] = gains.proportional @ gains.error_map
     feedback[:, count:2 * count] = -gains.integral
     feedback[:, 2 * count:2 * count + gains.delay.shape[1]] = gains.delay
-    poles = np.linalg.eigvals(a_aug - b_aug @ feedback)
+    closed = a_aug - b_aug @ feedback
+    # With E a projector, the integrators only ever hold range(E): restrict them to it (the
+    # rest would be poles at 1 that no input reaches and no output sees).
+    values, vectors = np.linalg.eigh((gains.error_map + gains.error_map.T) / 2.0)
+    kept = vectors[:, values > 0.5]
+    if kept.shape[1] < count:
+        size = closed.shape[0]
+        basis = np.zeros((size, size - count + kept.shape[1]))
+        basis[:count, :count] = np.eye(count)
+        basis[count:2 * count, count:count + kept.shape[1]] = kept
+        rest = size - 2 * count
+        basis[2 * count:, count + kept.shape[1]:] = np.eye(rest)
+        closed = basis.T @ closed @ basis
+    poles = np.linalg.eigvals(closed)
     return poles[np.argsort(-np.abs(poles))]
 
 

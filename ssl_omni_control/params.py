@@ -185,6 +185,11 @@ PARAMETER_SPECS: Tuple[ParamSpec, ...] = (
     _spec('controller.siso.inertia', STRING, 'corrected', '',
           "'corrected': design on I'_d of eq. (22); 'motor_only': on J_eq alone.",
           choices=('corrected', 'motor_only'), read_only=False),
+    _spec('controller.siso.feedback', STRING, 'body_consistent', '',
+          "'body_consistent': each loop on the wheel speed the body twist implies (M M+ w), "
+          "so the wheels-fighting mode gets no feedback; 'raw': on the measured wheel speed, "
+          'as the report has it (delay-fragile).', choices=('body_consistent', 'raw'),
+          read_only=False),
     _spec('controller.siso.kp', DOUBLE_ARRAY, [], 'A*s/rad',
           'Hand-set proportional gains: empty (designed), one value, or one per wheel.',
           NON_NEGATIVE, read_only=False),
@@ -286,6 +291,7 @@ class SisoParams:
     bandwidth_hz: float
     damping: float
     inertia: str
+    feedback: str
     kp: Tuple[float, ...]
     ki: Tuple[float, ...]
 

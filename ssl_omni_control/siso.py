@@ -7,6 +7,12 @@ assumes). A PI law j = K_p e + K_i ∫e places the poles of that model at
 s² + 2ζω_n s + ω_n² = 0, so (closed form)::
 
     K_p = (2 ζ ω_n I - B_eq) / k_j,    K_i = ω_n² I / k_j.
+
+``feedback: body_consistent`` (the default) runs each loop on the wheel speed the body twist
+implies, (M M⁺ ω)_i, instead of the raw one: the wheels-fighting mode of MODEL_NOTES P2 (only
+J_eq of inertia, where these loops are 4x faster than designed and go unstable with two
+periods of loop delay) is then left to its own damping and gets no feedback current.
+``feedback: raw`` is the report's loop as printed.
 """
 
 import math
@@ -69,11 +75,15 @@ def design_siso(model: OmniModel, siso: SisoParams, rate_hz: float) -> LoopGains
     natural = 2.0 * math.pi * siso.bandwidth_hz
     root = complex(-siso.damping * natural,
                    natural * math.sqrt(max(0.0, 1.0 - siso.damping ** 2)))
+    # The error each loop sees: e = omega_ref - omega, or its part in range(M).
+    seen = (np.eye(model.wheel_count) - model.null_projector
+            if siso.feedback == 'body_consistent' else np.eye(model.wheel_count))
     gains = LoopGains(mode='siso', proportional=np.diag(proportional),
-                      integral=np.diag(integral), period=1.0 / rate_hz)
+                      integral=np.diag(integral), period=1.0 / rate_hz, error_map=seen)
     details = {
         'source': source,
         'inertia': siso.inertia,
+        'feedback': siso.feedback,
         'design_inertia': design_inertia.tolist(),
         'kp': proportional.tolist(),
         'ki': integral.tolist(),
@@ -84,4 +94,4 @@ def design_siso(model: OmniModel, siso: SisoParams, rate_hz: float) -> LoopGains
                                                    gains.period),
     }
     return LoopGains(mode='siso', proportional=gains.proportional, integral=gains.integral,
-                     period=gains.period, details=details)
+                     period=gains.period, details=details, error_map=seen)

@@ -48,9 +48,10 @@ def test_steps_settle_right_after_the_reference_ramp(mode, layout):
     assert max(report.rms_error[:2]) < 0.003
     assert report.saturated_fraction == 0.0
     # The reference and feedforward lie in range(M); only the feedback of per-wheel loops
-    # with unequal gains (SISO on an asymmetric layout) stirs the null space, a little.
+    # with unequal gains (SISO on an asymmetric layout) stirs the null space, a little, and
+    # SISO leaves that mode to its own damping.
     assert report.null_space_peak < (1e-9 if (mode, layout) != ('siso', 'asymmetric')
-                                     else 0.05)
+                                     else 0.2)
 
 
 @pytest.mark.parametrize('layout', sorted(LAYOUTS))

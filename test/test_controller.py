@@ -79,6 +79,27 @@ def test_lqr_gain_against_python_control(layout, delay):
                     sorted(np.abs(poles)), rtol=1e-8, atol=1e-6)
 
 
+@pytest.mark.parametrize('layout', sorted(LAYOUTS))
+def test_body_consistent_siso_tolerates_loop_delay(layout):
+    """SISO on M M⁺ omega stays stable to 3 periods of delay; on raw speeds it fails at 2."""
+    from ssl_omni_control.loop import closed_loop_poles
+    params, model = make(**LAYOUTS[layout], **{'controller.mode': 'siso'})
+    consistent = design_loop(params, model)
+    projector = np.eye(model.wheel_count) - model.null_projector
+    assert_allclose(consistent.error_map, projector, atol=1e-12)
+    # Three wheels have no wheels-fighting mode; their light rotation mode limits them to 2.
+    tolerated = 3 if model.wheel_count > 3 else 2
+    for plant_delay in range(tolerated + 1):
+        assert max(np.abs(closed_loop_poles(model, consistent, plant_delay))) < 1.0
+    params, model = make(**LAYOUTS[layout], **{'controller.mode': 'siso',
+                                               'controller.siso.feedback': 'raw'})
+    raw = design_loop(params, model)
+    assert_allclose(raw.error_map, np.eye(model.wheel_count), atol=0)
+    assert max(np.abs(closed_loop_poles(model, raw, 0))) < 1.0
+    if model.wheel_count > 3:  # with three wheels there is no wheels-fighting mode
+        assert max(np.abs(closed_loop_poles(model, raw, 2))) > 1.0
+
+
 def test_delay_compensation_keeps_the_loop_stable_over_a_network():
     """A design for 2 periods of delay is stable from 0 to 4; one without it is not at 4."""
     from ssl_omni_control.loop import closed_loop_poles
@@ -230,7 +251,8 @@ def test_saturation_scales_and_freezes_the_integrator(mode):
     assert output.saturated
     assert np.max(np.abs(output.currents)) == pytest.approx(5.0, rel=1e-12)
     gains = controller.setup.gains
-    raw = gains.proportional @ np.array([200.0, 0, 0, 0]) + gains.integral @ unsaturated_integral
+    error = gains.error_map @ np.array([200.0, 0, 0, 0])
+    raw = gains.proportional @ error + gains.integral @ unsaturated_integral
     assert_allclose(output.currents, raw * 5.0 / np.max(np.abs(raw)), rtol=1e-9)
     assert_allclose(controller.integral, unsaturated_integral, atol=0)
     assert controller.saturated_steps == 1
