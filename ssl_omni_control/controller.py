@@ -30,7 +30,8 @@ from ssl_omni_control.dynamics import OmniModel
 from ssl_omni_control.loop import LoopGains
 from ssl_omni_control.lqr import design_lqr
 from ssl_omni_control.params import OmniParams
-from ssl_omni_control.reference import ReferenceLimits, ReferenceShaper, WheelReference
+from ssl_omni_control.reference import (ReferenceLimits, ReferenceShaper, wheel_reference,
+                                        WheelReference)
 from ssl_omni_control.siso import design_siso
 
 
@@ -104,7 +105,6 @@ class OmniController:
         self.model = model if model is not None else OmniModel(params)
         count = self._count = self.model.wheel_count
         self._shape = (count,)
-        self._wheel_map = np.kron(np.eye(2), self.model.M / self.model.wheel_radius)
         setup = prepare_setup(params, self.model)
         self._shaper = ReferenceShaper(self.model, setup.limits)
         self._state = np.zeros(4 * count + setup.gains.delay.shape[1])
@@ -202,8 +202,6 @@ class OmniController:
             self._integral[:] = 0.0
         self._shaper.limits = setup.limits
         self._install(setup)
-        if self._history.shape[0] != self._setup.gains.delay.shape[1]:
-            raise AssertionError('delay states out of step with the gains')
 
     def set_command(self, twist, time: float) -> None:
         """Take a body twist [v, v_n, omega] commanded at ``time`` [s]; raise if not finite."""
@@ -283,9 +281,6 @@ class OmniController:
 
     def _reference(self, twist_and_rate) -> WheelReference:
         """Write [omega_ref; omega_ref'] (eq. 6) into the state; return the sample."""
-        twist, rate = twist_and_rate
-        both = np.array(twist + rate)
-        wheels = self._wheel_map @ both
+        reference, wheels = wheel_reference(self._shaper.wheel_map, *twist_and_rate)
         self._references[:] = wheels
-        count = self._count
-        return WheelReference(both[:3], both[3:], wheels[:count], wheels[count:])
+        return reference

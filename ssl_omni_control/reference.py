@@ -59,6 +59,20 @@ class WheelReference(NamedTuple):
     wheel_accelerations: np.ndarray
 
 
+def wheel_reference(wheel_map: np.ndarray, twist: Twist,
+                    rate: Twist) -> Tuple[WheelReference, np.ndarray]:
+    """
+    Return the sample of a twist and its rate, and its wheel terms [omega_ref; omega_ref'].
+
+    ``wheel_map`` is blockdiag((1/r) M, (1/r) M), so both wheel terms come from eq. (6) in one
+    product; the sample's wheel arrays are views of the returned vector.
+    """
+    both = np.array(twist + rate)
+    wheels = wheel_map @ both
+    count = wheels.shape[0] // 2
+    return WheelReference(both[:3], both[3:], wheels[:count], wheels[count:]), wheels
+
+
 class _WheelRows:
     """The rows of (1/r) M as tuples, for the wheel-speed limit on plain floats."""
 
@@ -72,13 +86,6 @@ class _WheelRows:
         """Return max_i |omega_i| [rad/s] for ``twist`` (eq. 6)."""
         v, v_n, omega = twist
         return max(abs(a * v + b * v_n + c * omega) for a, b, c in self.rows)
-
-
-def scale_to_wheel_limit(twist: Sequence[float], max_wheel_speed: float,
-                         model: OmniModel) -> np.ndarray:
-    """Scale the whole twist so no wheel turns faster than ``max_wheel_speed`` [rad/s]."""
-    twist = tuple(float(x) for x in twist)
-    return np.array(_scale(twist, max_wheel_speed, _WheelRows(model)))
 
 
 def _scale(twist: Twist, max_wheel_speed: float, rows: _WheelRows) -> Twist:
@@ -114,7 +121,8 @@ class ReferenceShaper:
 
     def __init__(self, model: OmniModel, limits: ReferenceLimits):
         self._rows = _WheelRows(model)
-        self._wheel_map = np.kron(np.eye(2), model.M / model.wheel_radius)
+        #: blockdiag((1/r) M, (1/r) M): [twist; rate] to [omega_ref; omega_ref'] (eq. 6).
+        self.wheel_map = np.kron(np.eye(2), model.M / model.wheel_radius)
         self._limits = limits
         self._twist: Twist = (0.0, 0.0, 0.0)
         self._last_command = None
@@ -168,7 +176,4 @@ class ReferenceShaper:
     def step(self, command: Sequence[float], period: float) -> WheelReference:
         """Advance by ``period`` [s] towards ``command``; return the sample with wheel terms."""
         twist, rate = self.step_twist(tuple(float(x) for x in command), period)
-        both = np.array(twist + rate)
-        wheels = self._wheel_map @ both
-        count = wheels.shape[0] // 2
-        return WheelReference(both[:3], both[3:], wheels[:count], wheels[count:])
+        return wheel_reference(self.wheel_map, twist, rate)[0]
