@@ -157,16 +157,10 @@ def _stamp_ns(stamp) -> int:
 
 
 def _node_overrides(params_flat: Dict[str, object], lockstep: bool, plant: bool):
-    overrides = []
-    for name, value in params_flat.items():
-        if isinstance(value, list) and not value:
-            continue
-        if isinstance(value, list):
-            value = [float(x) for x in value]
-        elif isinstance(value, int) and not isinstance(value, bool) and \
-                name != 'plant.noise_seed':
-            value = float(value)
-        overrides.append(Parameter(name, value=value))
+    # The nodes' parameter layer turns integers into doubles where the schema says so; an
+    # empty list has no element type, and the schema's default is empty anyway.
+    overrides = [Parameter(name, value=value) for name, value in params_flat.items()
+                 if not (isinstance(value, list) and not value)]
     if plant:
         overrides.append(Parameter('plant.lockstep', value=lockstep))
     else:
