@@ -1,8 +1,12 @@
 """
 Speed of the nodes over real DDS, each node a separate process started as a user runs it.
 
-Every phase starts fresh processes in a private ROS domain and stops them afterwards:
+Every phase starts fresh processes in a private ROS domain and stops them afterwards. The
+phases with a 1 kHz timer run :mod:`bench.tick_floor` beside them during the unprobed window:
+the share of 1 kHz periods a bare sleep loop served at that same time, the machine's ceiling
+for the timer's rate.
 
+0. :mod:`bench.tick_floor` alone (and its C twin where a compiler is found), before any node.
 1. ``omni_plant`` free-running (``plant.real_time_factor:=0.0``) alone: steps per wall
    second from two samples of /clock, ``(simulated time advanced) * rate_hz / wall time``.
 2. ``omni_plant`` and ``omni_controller`` at 1 kHz in real time, with the reactive echo node
@@ -27,6 +31,7 @@ this process runs the callback.
 """
 
 import contextlib
+import json
 import os
 import subprocess
 import sys
@@ -34,6 +39,7 @@ import tempfile
 import time
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
+from bench import tick_floor
 from bench.common import Figure, REPORT_CONFIG, ROOT
 from bench.echo_node import STATUS_NAME as ECHO_STATUS
 from diagnostic_msgs.msg import DiagnosticArray
@@ -61,6 +67,7 @@ FORWARD = (-1.0, -1.0, 1.0, 1.0)
 START_TIMEOUT = 30.0
 TARGET_RATE = f'>= {0.99 * RATE_HZ:g} Hz (99 % of {RATE_HZ:g})'
 TIMER_FLOOR = 'bare rclpy 1 kHz timer node, same I/O, beside the plant'
+MACHINE_FLOOR = 'bench.tick_floor loop at the same time'
 ECHO_FLOOR = 'bare rclpy echo node, answers in its callback'
 CLOCK_TICK = os.sysconf('SC_CLK_TCK')
 
@@ -92,13 +99,6 @@ def _cpu_ticks(pid: int) -> int:
     return int(fields[11]) + int(fields[12])
 
 
-def _machine_busy_ticks() -> int:
-    """Return the clock ticks all CPUs have spent not idle so far."""
-    with open('/proc/stat', encoding='ascii') as stream:
-        values = [int(value) for value in stream.readline().split()[1:]]
-    return sum(values) - values[3] - values[4]
-
-
 class _Processes:
     """The node processes of one phase; ``close`` stops them (terminate, then kill)."""
 
@@ -107,19 +107,34 @@ class _Processes:
         self._folder = folder
         self.started: Dict[str, subprocess.Popen] = {}
         self._logs = {}
+        self._finite = set()
 
-    def start(self, name: str, command: List[str]) -> subprocess.Popen:
+    def start(self, name: str, command: List[str], finite: bool = False) -> subprocess.Popen:
+        """Start a process; a ``finite`` one may end by itself (with exit code 0)."""
         log = self._logs[name] = open(os.path.join(self._folder, f'{name}.log'), 'w+',
                                       encoding='utf-8')
         process = subprocess.Popen(command, cwd=ROOT, env=self._environment, stdout=log,
                                    stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
         self.started[name] = process
+        if finite:
+            self._finite.add(name)
         return process
 
+    def output(self, name: str, timeout: float) -> str:
+        """Wait for a finite process to end; return what it printed, and forget it."""
+        self.started.pop(name).wait(timeout=timeout)
+        self._finite.discard(name)
+        log = self._logs.pop(name)
+        log.seek(0)
+        text = log.read()
+        log.close()
+        return text
+
     def check(self) -> None:
-        """Raise if a node has exited, with the end of its output."""
+        """Raise if a node has exited (or a finite process failed), with its last output."""
         for name, process in self.started.items():
-            if process.poll() is not None:
+            if process.poll() is not None and not (name in self._finite
+                                                   and process.returncode == 0):
                 self._logs[name].seek(0)
                 tail = self._logs[name].read()[-2000:]
                 raise RuntimeError(f'{name} exited with {process.returncode}:\n{tail}')
@@ -323,19 +338,28 @@ def _steps_per_second(first: Tuple[float, float], last: Tuple[float, float],
     return (last[0] - first[0]) * rate_hz / (last[1] - first[1])
 
 
-def _cpu_window(session: _Session, seconds: float) -> Tuple[Dict[str, float], float]:
-    """Spin ``seconds``; return each node's CPU and that of all other processes [% of a core]."""
+def _cpu_window(session: _Session, seconds: float) -> Dict[str, float]:
+    """Spin ``seconds``; return the CPU of each process of the phase and of this one [% core]."""
     pids = {name: process.pid for name, process in session.processes.started.items()}
     pids['bench'] = os.getpid()
     start_wall = time.monotonic()
     start = {name: _cpu_ticks(pid) for name, pid in pids.items()}
-    start_busy = _machine_busy_ticks()
     session.spin_for(seconds)
     wall = time.monotonic() - start_wall
     used = {name: (_cpu_ticks(pid) - start[name]) / CLOCK_TICK / wall * 100.0
             for name, pid in pids.items()}
-    busy = (_machine_busy_ticks() - start_busy) / CLOCK_TICK / wall * 100.0
-    return used, busy - sum(used.values())
+    return used
+
+
+def _floor_window(session: _Session, seconds: float) -> Tuple[Dict[str, float], float]:
+    """Run :func:`_cpu_window` with :mod:`bench.tick_floor` beside; add its rate [Hz]."""
+    session.processes.start('tick_floor', [sys.executable, '-m', 'bench.tick_floor',
+                                           '--rate', f'{RATE_HZ:g}', '--seconds',
+                                           f'{seconds:g}'], finite=True)
+    cpu = _cpu_window(session, seconds)
+    floor = json.loads(session.processes.output('tick_floor', timeout=seconds + 10.0))
+    _progress(f'tick floor beside the nodes: {floor}')
+    return cpu, floor['served_fraction'] * RATE_HZ
 
 
 def _subscriber_view(target: _Target) -> Tuple[float, float, float]:
@@ -382,11 +406,11 @@ def _free_running(context, environment, folder, seconds) -> float:
         session.clock_sample()
         session.spin_for(1.0)
         first = session.clock_sample()
-        cpu, others = _cpu_window(session, seconds)
+        cpu = _cpu_window(session, seconds)
         last = session.clock_sample()
     steps = _steps_per_second(first, last, RATE_HZ)
     _progress(f'free-running plant: {last[0] - first[0]:.2f} s simulated in '
-              f'{last[1] - first[1]:.2f} s; CPU {_rounded(cpu)}, other processes {others:.0f}')
+              f'{last[1] - first[1]:.2f} s; CPU {_rounded(cpu)}')
     return steps
 
 
@@ -403,7 +427,7 @@ def _closed_loop(context, environment, folder, seconds, settle, trigger='timer')
         # a: unprobed.
         start = time.monotonic()
         first = session.clock_sample()
-        cpu, others = _cpu_window(session, seconds)
+        cpu, floor = _floor_window(session, seconds)
         last = session.clock_sample()
         session.spin_for(0.2)   # the report of the last second
         end = time.monotonic()
@@ -423,12 +447,11 @@ def _closed_loop(context, environment, folder, seconds, settle, trigger='timer')
                   f'not measured')
     if not controller.latencies or not echo.latencies:
         raise RuntimeError('no cmd_vel -> wheel_current_commands latency measured')
-    _progress(f'closed loop CPU [% of a core]: {_rounded(cpu)}, other processes {others:.0f}; '
-              f'probed: {_rounded(probed[0])}, other processes {probed[1]:.0f}')
+    _progress(f'closed loop CPU [% of a core]: {_rounded(cpu)}; probed: {_rounded(probed)}')
     return {**reports, 'plant_rate': plant_rate, 'subscriber': _subscriber_view(controller),
             'latency': _percentiles(controller.latencies),
             'echo_latency': _percentiles(echo.latencies),
-            'cpu': cpu, 'others': others}
+            'cpu': cpu, 'floor': floor}
 
 
 def _timer_floor(context, environment, folder, seconds, settle) -> dict:
@@ -440,7 +463,7 @@ def _timer_floor(context, environment, folder, seconds, settle) -> dict:
         session.wait_for_reports(ECHO_STATUS)
         session.spin_for(settle)
         start = time.monotonic()
-        cpu, others = _cpu_window(session, seconds)
+        cpu, floor = _floor_window(session, seconds)
         session.spin_for(0.2)
         reports = _report_figures(session.probe.reports(ECHO_STATUS, start, time.monotonic()))
         session.probe.listen('controller')
@@ -449,9 +472,8 @@ def _timer_floor(context, environment, folder, seconds, settle) -> dict:
         probed = _cpu_window(session, seconds)
         session.probe.stop_listening()
         subscriber = _subscriber_view(session.probe.targets['controller'])
-    _progress(f'timer floor CPU [% of a core]: {_rounded(cpu)}, other processes {others:.0f}; '
-              f'probed: {_rounded(probed[0])}, other processes {probed[1]:.0f}')
-    return {**reports, 'cpu': cpu, 'subscriber': subscriber}
+    _progress(f'timer floor CPU [% of a core]: {_rounded(cpu)}; probed: {_rounded(probed)}')
+    return {**reports, 'cpu': cpu, 'subscriber': subscriber, 'floor': floor}
 
 
 def run(quick: bool = False) -> List[Figure]:
@@ -467,6 +489,9 @@ def run(quick: bool = False) -> List[Figure]:
     context = Context()
     rclpy.init(context=context, args=[])
     try:
+        idle = tick_floor.measure(RATE_HZ, seconds)
+        idle_c = tick_floor.c_floor(RATE_HZ, seconds)
+        _progress(f'tick floor, idle machine: {idle}; in C: {idle_c}')
         with tempfile.TemporaryDirectory(prefix='bench_nodes_') as folder:
             free = _free_running(context, environment, folder, free_seconds)
             loop = _closed_loop(context, environment, folder, seconds, settle)
@@ -477,12 +502,23 @@ def run(quick: bool = False) -> List[Figure]:
         rclpy.try_shutdown(context=context)
     subscriber, floor_subscriber = loop['subscriber'], floor['subscriber']
     us = 'us'
-    return [
+    figures = [
+        Figure('machine floor: 1 kHz periods a bare sleep loop serves, idle machine',
+               idle['served_fraction'] * RATE_HZ, 'Hz', target=TARGET_RATE),
+    ]
+    if idle_c is not None:
+        figures.append(Figure('machine floor: the same loop in C, idle machine',
+                              idle_c['served_fraction'] * RATE_HZ, 'Hz', target=TARGET_RATE))
+    return figures + [
+        Figure('machine floor: wall time lost in stalls > 2 ms, idle machine',
+               idle['stalled_fraction'] * 100.0, '%'),
         Figure('plant node free-running (real_time_factor 0), alone', free, 'steps/s'),
         Figure('plant node at 1 kHz real time beside the controller (/clock)',
                loop['plant_rate'], 'steps/s', target=TARGET_RATE),
         Figure('controller achieved rate (its diagnostics)', loop['rate'], 'Hz',
-               floor['rate'], TIMER_FLOOR, TARGET_RATE),
+               loop['floor'], MACHINE_FLOOR, TARGET_RATE),
+        Figure('bare rclpy 1 kHz timer node beside the plant: achieved rate', floor['rate'],
+               'Hz', floor['floor'], MACHINE_FLOOR, TARGET_RATE),
         Figure('controller period jitter p50 (its diagnostics)', loop['p50'], us,
                floor['p50'], TIMER_FLOOR),
         Figure('controller period jitter p99 (its diagnostics)', loop['p99'], us,
@@ -502,12 +538,10 @@ def run(quick: bool = False) -> List[Figure]:
         Figure('omni_plant CPU, closed loop', loop['cpu']['omni_plant'], '% core'),
         Figure('omni_controller CPU, closed loop', loop['cpu']['omni_controller'], '% core',
                floor['cpu']['echo'], TIMER_FLOOR),
-        Figure('CPU of other processes on the machine, closed loop', loop['others'],
-               '% core'),
         Figure('controller.trigger feedback: plant node rate (/clock)',
                triggered['plant_rate'], 'steps/s', target=TARGET_RATE),
         Figure('controller.trigger feedback: controller achieved rate', triggered['rate'],
-               'Hz', target=TARGET_RATE),
+               'Hz', triggered['floor'], MACHINE_FLOOR, TARGET_RATE),
         Figure('controller.trigger feedback: period jitter p99', triggered['p99'], us),
         Figure('controller.trigger feedback: cmd_vel -> currents latency p50',
                triggered['latency'][0] * 1e3, 'ms', triggered['echo_latency'][0] * 1e3,

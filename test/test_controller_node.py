@@ -1,5 +1,6 @@
 """The ``omni_controller`` node in-process: topics, safety, bad input and live retuning."""
 
+import contextlib
 import os
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -252,19 +253,35 @@ def test_lockstep_answers_each_state_once():
             assert np.sign(peer.currents[0]).tolist() == [-1.0, -1.0, 1.0, 1.0]
 
 
-def test_feedback_trigger_answers_every_state():
-    """With controller.trigger feedback, each wheel_states message gives one command."""
+@contextlib.contextmanager
+def _controller_with(*overrides):
+    """Yield (executor, node, peer) for the report's robot with ``-p`` ``overrides``."""
+    arguments = ['--ros-args', '--params-file', REPORT_CONFIG]
+    for override in overrides:
+        arguments += ['-p', override]
     with ros_context() as context:
-        node = OmniControllerNode(context=context, cli_args=[
-            '--ros-args', '--params-file', REPORT_CONFIG, '-p', 'controller.trigger:=feedback'])
+        node = OmniControllerNode(context=context, cli_args=arguments)
         peer = Peer(context=context)
         with executor_with(context, node, peer) as executor:
-            assert spin_until(executor, lambda: peer.count_subscribers('wheel_states') > 0)
-            spin_until(executor, lambda: False, timeout=0.2)
-            assert peer.currents == []  # no timer: nothing without feedback
-            for _ in range(5):
-                peer.publish_states([0.0] * 4)
-                spin_until(executor, lambda: False, timeout=0.05)
-            assert spin_until(executor, lambda: len(peer.currents) == 5)
-            spin_until(executor, lambda: False, timeout=0.2)
-            assert len(peer.currents) == 5
+            yield executor, node, peer
+
+
+def test_feedback_trigger_answers_every_state():
+    """With controller.trigger feedback, each wheel_states message gives one command."""
+    with _controller_with('controller.trigger:=feedback') as (executor, _, peer):
+        assert spin_until(executor, lambda: peer.count_subscribers('wheel_states') > 0)
+        spin_until(executor, lambda: False, timeout=0.2)
+        assert peer.currents == []  # no timer: nothing without feedback
+        for _ in range(5):
+            peer.publish_states([0.0] * 4)
+            spin_until(executor, lambda: False, timeout=0.05)
+        assert spin_until(executor, lambda: len(peer.currents) == 5)
+        spin_until(executor, lambda: False, timeout=0.2)
+        assert len(peer.currents) == 5
+
+
+def test_sim_time_control_waits_for_clock():
+    """With use_sim_time the control timer follows /clock: without it, no command at all."""
+    with _controller_with('use_sim_time:=true') as (executor, _, peer):
+        spin_until(executor, lambda: False, timeout=0.3)
+    assert peer.currents == []

@@ -1,6 +1,7 @@
 """The ``omni_plant`` node in-process: topics, clock, watchdog, reset and bad input."""
 
 import os
+import time
 
 from nav_msgs.msg import Odometry
 import numpy as np
@@ -115,3 +116,18 @@ def test_bad_commands_dropped(running, values):
     count = len(peer.states)
     assert spin_until(executor, lambda: len(peer.states) > count + 3)
     assert peer.states[-1].effort[0] == pytest.approx(0.5, abs=1e-9)
+
+
+def test_real_time_plant_never_runs_ahead_of_the_wall_clock():
+    """At real_time_factor 1 simulated time advances 1 ms a step and never passes wall time."""
+    with ros_context() as context:
+        started = time.monotonic()
+        node = OmniPlantNode(context=context, cli_args=[
+            '--ros-args', '--params-file', REPORT_CONFIG, '-p', 'plant.real_time_factor:=1.0'])
+        peer = Peer(context=context)
+        with executor_with(context, node, peer) as executor:
+            assert spin_until(executor, lambda: len(peer.clock) >= 50, timeout=30.0)
+            simulated, elapsed = node.plant.time, time.monotonic() - started
+    stamps = [_stamp(msg.clock) for msg in peer.clock[-20:]]
+    assert_allclose(np.diff(stamps), 1e-3, rtol=0, atol=1e-9)
+    assert 0.0 < simulated <= elapsed + 1e-3
