@@ -67,7 +67,7 @@ def prepare_setup(params: OmniParams, model: OmniModel) -> ControllerSetup:
     if params.robot != model.params.robot:
         raise ValueError('the wheel layout and the robot values are read-only at run time')
     return ControllerSetup(params=params,
-                           limits=ReferenceLimits.from_params(params.controller, model),
+                           limits=ReferenceLimits.from_params(params, model),
                            gains=design_loop(params, model))
 
 
@@ -121,9 +121,11 @@ class OmniController:
         self._command_was_fresh = False
 
     def _install(self, setup: ControllerSetup) -> None:
-        # j = K_p (omega_ref - omega) + K_i z - K_delay [j_{k-1}; ...]
-        #     + (C_j omega_ref + H_j omega_ref') / k_j            (feedforward of eq. 21)
-        # as one row block per term of X = [omega_ref; omega_ref'; omega; z; history].
+        # j = K_p (omega_ref - omega) + K_i z - K_delay [u_{k-1}; ...] + j_ff,
+        # j_ff = (C_j omega_ref + H_j omega_ref') / k_j            (feedforward of eq. 21)
+        # as one row block per term of X = [omega_ref; omega_ref'; omega; z; history]. The
+        # delay states are the past deviations u = j - j_ff: the LQR is designed on the
+        # deviation from the reference, so the history must not hold (and cancel) j_ff.
         gains, model, count = setup.gains, self.model, self._count
         error_gain = gains.proportional @ gains.error_map   # K_p E
         reference_gain = np.array(error_gain)
@@ -133,11 +135,15 @@ class OmniController:
             acceleration_gain = model.H_j / model.k_j
         gain = np.hstack((reference_gain, acceleration_gain, -error_gain,
                           gains.integral, -gains.delay))
-        # The rows below the gain give the integrator's increment T E (omega_ref - omega).
+        # The rows below the gain give the integrator's increment T E (omega_ref - omega),
+        # then the feedforward j_ff alone.
         increment = np.zeros_like(gain)
         increment[:, :count] = gains.period * gains.error_map
         increment[:, 2 * count:3 * count] = -gains.period * gains.error_map
-        self._gain = np.vstack((gain, increment))
+        feedforward = np.zeros_like(gain)
+        feedforward[:, :count] = reference_gain - error_gain
+        feedforward[:, count:2 * count] = acceleration_gain
+        self._gain = np.vstack((gain, increment, feedforward))
         size = 4 * count + gains.delay.shape[1]
         if self._state.shape[0] != size:
             state = np.zeros(size)
@@ -267,17 +273,17 @@ class OmniController:
             currents *= self._max_current / largest
             self.saturated_steps += 1
         else:
-            self._integral += product[self._count:]
-        self._remember(currents)
+            self._integral += product[self._count:2 * self._count]
+        self._remember(currents - product[2 * self._count:])
         return ControlOutput(currents, reference, saturated, True, fresh)
 
-    def _remember(self, currents: np.ndarray) -> None:
-        """Shift the commands still on their way to the motors (the delay states)."""
+    def _remember(self, deviations: np.ndarray) -> None:
+        """Shift in the newest command's deviation from the feedforward (the delay states)."""
         history = self._history
         if history.shape[0]:
             count = self._count
             history[count:] = history[:-count]
-            history[:count] = currents
+            history[:count] = deviations
 
     def _reference(self, twist_and_rate) -> WheelReference:
         """Write [omega_ref; omega_ref'] (eq. 6) into the state; return the sample."""

@@ -7,7 +7,7 @@ themselves and can be used alone.
 """
 
 from dataclasses import dataclass, field
-from typing import Tuple
+from typing import Optional, Tuple
 
 import numpy as np
 from scipy.linalg import expm
@@ -243,11 +243,14 @@ class OmniModel:
             raise ValueError(f'rate_hz must be > 0, got {rate_hz}')
         return discretize_zoh(*pair, 1.0 / rate_hz)
 
-    def free_speed_limit(self) -> float:
+    def free_speed_limit(self, supply_voltage: Optional[float] = None) -> float:
         """
         Return the largest steady wheel speed the supply allows at no load [rad/s].
 
-        From eq. (25) at steady state with one wheel alone: (B_eq + N² eta K²/R) omega = k_v V.
+        From eq. (25) at steady state with one wheel alone: (B_eq + N² eta K²/R) omega = k_v V,
+        for ``supply_voltage`` (default: the model's ``motor.supply_voltage``; the supply may
+        change at run time, the motor constants may not).
         """
         motor = self.params.motor
-        return self.k_v * motor.supply_voltage / (self.B_eq + back_emf_damping(motor))
+        voltage = motor.supply_voltage if supply_voltage is None else supply_voltage
+        return self.k_v * voltage / (self.B_eq + back_emf_damping(motor))

@@ -22,7 +22,7 @@ from typing import NamedTuple, Sequence, Tuple
 
 import numpy as np
 from ssl_omni_control.dynamics import OmniModel
-from ssl_omni_control.params import ControllerParams
+from ssl_omni_control.params import OmniParams
 
 Twist = Tuple[float, float, float]
 
@@ -38,16 +38,19 @@ class ReferenceLimits:
     max_wheel_speed: float
 
     @classmethod
-    def from_params(cls, controller: ControllerParams, model: OmniModel) -> 'ReferenceLimits':
+    def from_params(cls, params: OmniParams, model: OmniModel) -> 'ReferenceLimits':
         """
-        Return the limits of ``controller``, the wheel-speed limit from the supply.
+        Return the limits of ``params.controller``, the wheel-speed limit from the supply.
 
         The wheel-speed limit is ``voltage_margin`` times the steady speed eq. (25) gives at
-        the supply voltage; the margin leaves voltage for the current that accelerates.
+        ``params.motor.supply_voltage`` (which may differ from the model's after a retune);
+        the margin leaves voltage for the current that accelerates.
         """
+        controller = params.controller
+        top_speed = model.free_speed_limit(params.motor.supply_voltage)
         return cls(controller.max_linear_velocity, controller.max_angular_velocity,
                    controller.max_linear_acceleration, controller.max_angular_acceleration,
-                   controller.voltage_margin * model.free_speed_limit())
+                   controller.voltage_margin * top_speed)
 
 
 class WheelReference(NamedTuple):

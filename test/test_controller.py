@@ -143,6 +143,18 @@ def test_siso_gains_place_the_design_poles(inertia, layout):
     assert np.count_nonzero(gains.proportional - np.diag(np.diag(gains.proportional))) == 0
 
 
+@pytest.mark.parametrize('damping', [0.7, 1.0, 1.5])
+def test_siso_reports_the_design_poles_it_places(damping):
+    """The reported poles are the roots of s² + 2 zeta w_n s + w_n², real ones above zeta 1."""
+    params, model = make(**{'controller.mode': 'siso', 'controller.siso.bandwidth_hz': 12.0,
+                            'controller.siso.damping': damping})
+    reported = design_loop(params, model).details['design_poles_continuous']
+    natural = 2 * math.pi * 12.0
+    expected = np.sort_complex(np.roots([1.0, 2 * damping * natural, natural ** 2]))
+    assert_allclose(np.sort_complex([complex(*pole) for pole in reported]), expected,
+                    rtol=1e-7, atol=1e-6)
+
+
 def test_siso_hand_set_gains_override():
     """Hand-set Kp and Ki replace the design."""
     params, model = make(**{'controller.mode': 'siso', 'controller.siso.kp': [0.5],
@@ -188,11 +200,22 @@ def test_wheel_speed_limit_scales_the_whole_twist():
 def test_supply_wheel_speed_limit_from_eq_25():
     """The default wheel-speed limit is the margin times k_v V / (C_v)_ii of eq. (25)."""
     params, model = make()
-    limits = ReferenceLimits.from_params(params.controller, model)
+    limits = ReferenceLimits.from_params(params, model)
     motor = params.motor
     back_emf = motor.gear_ratio ** 2 * motor.gear_efficiency * motor.torque_constant ** 2 / 0.942
     top = model.k_v * 24.0 / (model.B_eq + back_emf)
     assert limits.max_wheel_speed == pytest.approx(0.9 * top, rel=1e-12)
+
+
+def test_a_supply_voltage_retune_moves_the_wheel_speed_limit():
+    """A battery at 12 V instead of 24 V halves the wheel-speed limit (eq. 25 is linear in V)."""
+    params, model = make()
+    controller = OmniController(params, model=model)
+    before = controller.setup.limits.max_wheel_speed
+    sagged = params_from_flat(default_flat(**{'motor.supply_voltage': 12.0}))
+    controller.apply(prepare_setup(sagged, model))
+    assert controller.setup.limits.max_wheel_speed == pytest.approx(before / 2.0, rel=1e-12)
+    assert before == pytest.approx(0.9 * model.free_speed_limit(), rel=1e-12)
 
 
 def test_acceleration_limit_ramps():
@@ -237,6 +260,36 @@ def test_feedforward_is_eq_21_and_in_range_of_m():
                 + controller.setup.gains.integral @ integral)
     assert_allclose(second.currents, expected, rtol=1e-12)
     assert_allclose(model.null_projector @ ff, 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize('delay', [0, 2, 4])
+def test_lqr_on_the_reference_gives_the_feedforward_alone(delay):
+    """
+    Wheels one step behind a reference that ramps to a constant: eq. (21)'s current, whole.
+
+    On the reference the error is zero and the integral is the telescoping sum z = T E w of
+    the ramp's one-step errors, so u = j - j_ff obeys u = K_i z - (sum of K_delay) u, and
+    j = C_j w / k_j + (I + sum K_delay)^-1 K_i z. The delay states hold past deviations u;
+    were they the absolute past currents, the feedforward would be divided by
+    (I + sum K_delay) too.
+    """
+    controller, model = _controller(**{'controller.mode': 'lqr',
+                                       'controller.lqr.delay_steps': delay})
+    twist = np.array([0.3, -0.15, 0.6])
+    wheels = model.M @ twist / model.wheel_radius        # eq. (6), the constant reference
+    controller.set_feedback(np.zeros(4), 0.0)
+    for k in range(1000):                                # the shaper reaches it in 0.5 s
+        controller.set_command(twist, k * PERIOD)
+        output = controller.step(k * PERIOD)
+        controller.set_feedback(output.reference.wheel_speeds, (k + 1) * PERIOD)
+    assert_allclose(output.reference.wheel_speeds, wheels, rtol=1e-12)
+    assert controller.saturated_steps == 0
+    gains = controller.setup.gains
+    delay_sum = sum(np.hsplit(gains.delay, delay)) if delay else np.zeros((4, 4))
+    integral = gains.integral @ (PERIOD * gains.error_map @ wheels)
+    expected = (model.C_j @ wheels / model.k_j
+                + np.linalg.solve(np.eye(4) + delay_sum, integral))
+    assert_allclose(output.currents, expected, rtol=1e-9)
 
 
 @pytest.mark.parametrize('mode', ['lqr', 'siso'])
