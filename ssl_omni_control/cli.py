@@ -166,8 +166,9 @@ def _print_gains(gains, params) -> None:
         for wheel, (kp, ki, inertia) in enumerate(rows, start=1):
             print(f'  wheel {wheel}: Kp = {kp:.6g} A*s/rad   Ki = {ki:.6g} A/rad   '
                   f'(designed for {inertia:.4e} kg*m^2)')
-        real, imag = details['design_poles_continuous'][0]
-        print(f'  design poles of each wheel alone: s = {real:.2f} +/- {abs(imag):.2f}j rad/s')
+        poles = ', '.join(f'{real:.2f}{imag:+.2f}j'
+                          for real, imag in details['design_poles_continuous'])
+        print(f'  design poles of each wheel alone: s = {poles} rad/s')
         _print_poles('Closed-loop poles of these loops on the coupled model (21):',
                      details['closed_loop_poles_coupled'])
         return

@@ -7,8 +7,10 @@ Three views of the current-to-speed model (21), H_j omega' + C_j omega = k_j j:
 - **Mode inertias**: a per-wheel loop designed for the inertia I'_d (eq. 22) sees, in each of
   the n modes of the robot, the inertia ``lambda_k * I'_d`` where ``lambda_k`` solves the
   generalized eigenproblem ``H_j x = lambda diag(I'_d) x``. Since the gains of such loops scale
-  with the inertia, that mode's bandwidth is ``1 / lambda_k`` times the design bandwidth:
-  lambda_k = 1 in every mode means the coupling does not matter to SISO loops.
+  with the inertia, the mode's loop is ``lambda_k s² + 2 zeta w_n s + w_n² = 0``: its natural
+  frequency is ``1 / sqrt(lambda_k)`` times the design's, its damping ``zeta / sqrt(lambda_k)``
+  (and its crossover ``1 / lambda_k`` times). lambda_k = 1 in every mode means the coupling
+  does not matter to SISO loops.
 - **Relative gain array** (Bristol) of G(s) = k_j (s H_j + C_j)⁻¹ over the control bandwidth,
   and the spread of its singular values (the condition number).
 """
@@ -23,7 +25,7 @@ from ssl_omni_control.dynamics import OmniModel
 
 #: Below this largest deviation of a mode inertia from the SISO design, coupling is weak.
 WEAK_MODE_DEVIATION = 0.1
-#: Above this, coupling is strong: some mode's bandwidth is off by more than a factor 1.5.
+#: Above this, coupling is strong: some mode's inertia is off by more than half the design's.
 STRONG_MODE_DEVIATION = 0.5
 
 

@@ -15,6 +15,7 @@ periods of loop delay) is then left to its own damping and gets no feedback curr
 ``feedback: raw`` is the report's loop as printed.
 """
 
+import cmath
 import math
 from typing import Tuple
 
@@ -73,8 +74,10 @@ def design_siso(model: OmniModel, siso: SisoParams, rate_hz: float) -> LoopGains
             design_inertia, model.B_eq, model.k_j, siso.bandwidth_hz, siso.damping)
         source = 'designed'
     natural = 2.0 * math.pi * siso.bandwidth_hz
-    root = complex(-siso.damping * natural,
-                   natural * math.sqrt(max(0.0, 1.0 - siso.damping ** 2)))
+    # The roots of s² + 2 zeta w_n s + w_n²: a complex pair below critical damping, two real
+    # poles above it.
+    spread = natural * cmath.sqrt(siso.damping ** 2 - 1.0)
+    roots = (-siso.damping * natural + spread, -siso.damping * natural - spread)
     # The error each loop sees: e = omega_ref - omega, or its part in range(M).
     seen = (np.eye(model.wheel_count) - model.null_projector
             if siso.feedback == 'body_consistent' else np.eye(model.wheel_count))
@@ -89,7 +92,7 @@ def design_siso(model: OmniModel, siso: SisoParams, rate_hz: float) -> LoopGains
         'ki': integral.tolist(),
         'bandwidth_hz': siso.bandwidth_hz,
         'damping': siso.damping,
-        'design_poles_continuous': [[root.real, root.imag], [root.real, -root.imag]],
+        'design_poles_continuous': [[root.real, root.imag] for root in roots],
         'closed_loop_poles_coupled': poles_as_json(closed_loop_poles(model, gains),
                                                    gains.period),
     }
