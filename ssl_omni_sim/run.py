@@ -21,7 +21,8 @@ from typing import Dict, List, Optional
 
 from geometry_msgs.msg import TwistStamped
 from msg_adapters import (array_to_twist_stamped, float64_multi_array_to_array,
-                          joint_state_to_arrays, odometry_to_arrays,
+                          joint_state_to_arrays, MessageError, odometry_to_arrays,
+                          seconds_to_time,
                           twist_stamped_to_array, wheel_joint_names)
 from nav_msgs.msg import Odometry
 import numpy as np
@@ -98,7 +99,11 @@ class ScenarioDriver(Node):
 
         def callback(data: bytes) -> None:
             message = deserialize_message(data, message_class)
-            handler(message)
+            try:
+                handler(message)
+            except MessageError as error:   # the run's own nodes never send one
+                self.get_logger().warning(f'{topic} dropped: {error}', throttle_duration_sec=1.0)
+                return
             if self._recorder is not None:
                 self._recorder.write(topic, data, int(round(self.sim_time * 1e9)))
         return callback
@@ -171,14 +176,30 @@ def _node_overrides(params_flat: Dict[str, object], lockstep: bool, plant: bool)
     return overrides
 
 
+def run_domain(requested: Optional[int] = None) -> int:
+    """
+    Return the ROS domain of a run: ``requested``, or one of the process's own.
+
+    A run's topics (``/clock``, ``cmd_vel``, ``wheel_current_commands``) must not meet those
+    of a robot or of another run on the same host, so by default it takes a domain from its
+    process id, never the one ``ROS_DOMAIN_ID`` names.
+    """
+    if requested is not None:
+        return requested
+    shared = os.environ.get('ROS_DOMAIN_ID', '0')
+    domain = 1 + os.getpid() % 100
+    return domain + 1 if str(domain) == shared.strip() else domain
+
+
 def run_nodes(params: OmniParams, flat: Dict[str, object], scenario: Scenario, *,
               realtime: bool = False, plant_flat: Optional[Dict[str, object]] = None,
-              record: Optional[str] = None) -> RunRecord:
+              record: Optional[str] = None, domain_id: Optional[int] = None) -> RunRecord:
     """
     Run ``scenario`` with the two nodes over DDS; return the record built from the topics.
 
     ``flat`` is the validated configuration as dotted names (the nodes get it as parameter
-    overrides); ``plant_flat`` gives the plant other robot values.
+    overrides); ``plant_flat`` gives the plant other robot values. The nodes meet in ROS
+    domain :func:`run_domain` (``domain_id``).
     """
     plant_flat = dict(plant_flat or flat)
     plant_flat['plant.odom_rate_hz'] = plant_flat.get('plant.rate_hz', params.plant.rate_hz)
@@ -187,7 +208,8 @@ def run_nodes(params: OmniParams, flat: Dict[str, object], scenario: Scenario, *
     lockstep = not realtime
     recorder = McapRecorder(record, TOPICS) if record else None
     context = Context()
-    rclpy.init(context=context, args=['--ros-args', '--disable-external-lib-logs'])
+    rclpy.init(context=context, args=['--ros-args', '--disable-external-lib-logs'],
+               domain_id=run_domain(domain_id))
     nodes = []
     try:
         plant = OmniPlantNode(context=context, parameter_overrides=_node_overrides(
@@ -241,8 +263,9 @@ def _assemble(driver: ScenarioDriver, params: OmniParams, scenario: Scenario, la
     """
     period = 1.0 / params.controller.rate_hz
     steps = int(round(scenario.duration * params.controller.rate_hz))
-    step_ns = int(round(period * 1e9))
-    stamps = [k * step_ns for k in range(steps + 1)]
+    # The plant stamps step k with seconds_to_time(k T): the same conversion, or the keys of a
+    # rate whose period is no whole number of nanoseconds drift apart.
+    stamps = [_stamp_ns(seconds_to_time(k * period)) for k in range(steps + 1)]
     if exact:
         missing = [s for s in stamps[1:] if s not in driver.odometry or s not in driver.states]
         if missing or len(driver.currents) < steps:
@@ -290,12 +313,22 @@ def _command_run(arguments: argparse.Namespace) -> int:
     flat, params = load_config(arguments.config,
                                {'controller.mode': arguments.mode} if arguments.mode else None,
                                node_name='omni_controller')
-    plant_flat = load_config(arguments.plant_config or arguments.config,
-                             node_name='omni_plant')[0]
+    plant_flat, plant_params = load_config(arguments.plant_config or arguments.config,
+                                           node_name='omni_plant')
+    if not arguments.realtime and plant_params.plant.rate_hz != params.controller.rate_hz:
+        # In lockstep the plant takes one step per command.
+        raise ConfigError('plant.rate_hz', 'must equal controller.rate_hz '
+                          f'({params.controller.rate_hz:g} Hz) in a lockstep run; --realtime '
+                          'runs them at different rates', plant_params.plant.rate_hz)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     started = time.monotonic()
-    record = run_nodes(params, flat, scenario, realtime=arguments.realtime,
-                       plant_flat=plant_flat, record=arguments.record)
+    try:
+        record = run_nodes(params, flat, scenario, realtime=arguments.realtime,
+                           plant_flat=plant_flat, record=arguments.record,
+                           domain_id=arguments.domain_id)
+    except RuntimeError as error:   # the run stalled or lost messages
+        print(f'ssl_omni run: error: {error}', file=sys.stderr)
+        return 1
     elapsed = time.monotonic() - started
     report = analyse(record, scenario)
     if arguments.json:
@@ -303,8 +336,9 @@ def _command_run(arguments: argparse.Namespace) -> int:
         sys.stdout.write('\n')
     else:
         print(format_report(report))
-        print(f'  ({"real time" if arguments.realtime else "lockstep over DDS"}: '
-              f'{elapsed:.1f} s wall for {scenario.duration:g} s simulated)')
+        print(f'  ({"real time" if arguments.realtime else "lockstep over DDS"} in ROS '
+              f'domain {run_domain(arguments.domain_id)}: {elapsed:.1f} s wall for '
+              f'{scenario.duration:g} s simulated)')
     if arguments.plot:
         from ssl_omni_sim.plots import plot_run
         plot_run(record, scenario, arguments.plot, title=f'{arguments.config}: {scenario.name}, '
@@ -331,4 +365,17 @@ def add_parser(commands) -> None:
     parser.add_argument('--realtime', action='store_true',
                         help='pace to the wall clock instead of lockstep')
     parser.add_argument('--json', action='store_true', help='print the report as JSON')
+    parser.add_argument('--domain-id', type=_domain_id, metavar='N',
+                        help='ROS domain of the run (default: one of its own, so that no '
+                        'other node hears it)')
     parser.set_defaults(handler=_command_run)
+
+
+def _domain_id(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 232:
+        raise argparse.ArgumentTypeError(f'must be a ROS domain id in [0, 232] (got {text!r})')
+    return value

@@ -13,6 +13,7 @@ import pytest
 from ssl_omni_control.params import params_from_flat
 from ssl_omni_sim.lockstep import run_lockstep
 from ssl_omni_sim.report import analyse
+from ssl_omni_sim.run import run_domain
 from ssl_omni_sim.scenarios import load_scenario_file
 
 pytestmark = pytest.mark.ros
@@ -119,6 +120,22 @@ def test_malformed_scenario_file(tmp_path):
     assert 'twist needs 3 numbers' in result.stderr
 
 
+@pytest.mark.parametrize('text, message', [
+    ('duration: .inf\nsegments:\n  - {t: 0.0, twist: [1, 0, 0]}\n',
+     "scenario 'endless': duration must be a finite number > 0, got inf"),
+    ('duration: 1.0\nsegments:\n  - {t: .nan, twist: [1, 0, 0]}\n',
+     "scenario 'endless': segment 0: start time t must be a finite number >= 0, got nan"),
+])
+def test_scenario_file_that_would_never_end_is_refused(tmp_path, text, message):
+    """An infinite duration or a nan start: exit 2 with one line before any node starts."""
+    path = tmp_path / 'endless.yaml'
+    path.write_text(text)
+    result = _run('--config', REPORT_CONFIG, '--scenario', str(path))
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].endswith(f'{path}: {message}'), result.stderr
+
+
 def test_realtime_run_tracks(tmp_path):
     """--realtime runs the nodes on their timers, paced to the wall clock, and still tracks."""
     scenario = tmp_path / 'short.yaml'
@@ -151,3 +168,56 @@ def test_plant_block_gives_the_plant_other_robot_values(tmp_path):
                                     plant_params=heavy, command_rate_hz=1000.0),
                        scenario).as_dict()
     np.testing.assert_allclose(report['rms_error'], headless['rms_error'], rtol=1e-9)
+
+
+def _config_with_blocks(tmp_path, controller_rate, plant_rate):
+    text = open(REPORT_CONFIG, encoding='utf-8').read()
+    text += (f'omni_controller:\n  ros__parameters:\n    controller:\n'
+             f'      rate_hz: {controller_rate}\n'
+             f'omni_plant:\n  ros__parameters:\n    plant:\n      rate_hz: {plant_rate}\n')
+    config = tmp_path / 'rates.yaml'
+    config.write_text(text)
+    return str(config)
+
+
+def test_a_rate_whose_period_is_no_whole_nanosecond_count(tmp_path):
+    """At 1500 Hz (666 666.67 ns a step) the run keeps every step and equals the headless run."""
+    scenario_path = tmp_path / 'short.yaml'
+    scenario_path.write_text(SCENARIO)
+    result = _run('--config', _config_with_blocks(tmp_path, 1500.0, 1500.0),
+                  '--scenario', str(scenario_path), '--json')
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    scenario = load_scenario_file(str(scenario_path))
+    params = params_from_flat(default_flat(**{'controller.rate_hz': 1500.0,
+                                              'plant.rate_hz': 1500.0}))
+    headless = analyse(run_lockstep(params, scenario, command_rate_hz=1500.0),
+                       scenario).as_dict()
+    np.testing.assert_allclose(report['rms_error'], headless['rms_error'], rtol=1e-9)
+
+
+def test_lockstep_needs_equal_plant_and_controller_rates(tmp_path):
+    """A plant at 2 kHz under a 1 kHz controller is refused before anything starts."""
+    result = _run('--config', _config_with_blocks(tmp_path, 1000.0, 2000.0),
+                  '--scenario', 'step')
+    assert result.returncode == 2
+    assert result.stderr.strip() == (
+        "ssl_omni: error: parameter 'plant.rate_hz' must equal controller.rate_hz (1000 Hz) "
+        'in a lockstep run; --realtime runs them at different rates (got 2000.0)')
+
+
+def test_a_run_takes_a_domain_of_its_own(monkeypatch):
+    """By default never the ROS_DOMAIN_ID of the shell (the team's robots); --domain-id wins."""
+    own = 1 + os.getpid() % 100
+    monkeypatch.setenv('ROS_DOMAIN_ID', '0')
+    assert run_domain() == own
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(own))
+    assert run_domain() == own + 1
+    assert run_domain(7) == 7
+
+
+def test_domain_id_out_of_range_is_refused():
+    """--domain-id 300 is refused by the parser, exit 2, naming the range."""
+    result = _run('--config', REPORT_CONFIG, '--domain-id', '300')
+    assert result.returncode == 2
+    assert 'must be a ROS domain id in [0, 232]' in result.stderr
