@@ -125,7 +125,19 @@ def _final_reference(record: RunRecord, time: float, axis: int) -> float:
 
 
 def analyse(record: RunRecord, scenario: Scenario) -> RunReport:
-    """Return the report of ``record``, a run of ``scenario``."""
+    """
+    Return the report of ``record``, a run of ``scenario``.
+
+    Raises
+    ------
+    ValueError
+        For a record without a control step (a scenario shorter than one control period).
+
+    """
+    if record.time.size == 0:
+        raise ValueError(f'the run of scenario {record.scenario!r} has no control steps '
+                         f'(duration {scenario.duration:g} s, control period '
+                         f'{record.period:g} s): nothing to analyse')
     error = record.twist - record.reference
     target = commanded_path_points(scenario, record.period, record.time.size)[-1]
     final = record.pose[-1]

@@ -43,7 +43,8 @@ from ssl_omni_sim.lockstep import RunRecord
 from ssl_omni_sim.plant_node import OmniPlantNode
 from ssl_omni_sim.recording import McapRecorder
 from ssl_omni_sim.report import analyse, format_report
-from ssl_omni_sim.scenarios import get_scenario, Scenario, ScenarioError
+from ssl_omni_sim.scenarios import (get_scenario, require_control_steps, Scenario,
+                                    ScenarioError)
 from std_msgs.msg import Float64MultiArray
 
 #: Every topic of a run, with its type: what ``--record`` writes.
@@ -315,6 +316,10 @@ def _command_run(arguments: argparse.Namespace) -> int:
                                node_name='omni_controller')
     plant_flat, plant_params = load_config(arguments.plant_config or arguments.config,
                                            node_name='omni_plant')
+    try:
+        require_control_steps(scenario, params.controller.rate_hz)
+    except ScenarioError as error:
+        raise ConfigError('--scenario', str(error)) from None
     if not arguments.realtime and plant_params.plant.rate_hz != params.controller.rate_hz:
         # In lockstep the plant takes one step per command.
         raise ConfigError('plant.rate_hz', 'must equal controller.rate_hz '

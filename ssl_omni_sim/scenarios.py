@@ -29,7 +29,12 @@ class ScenarioError(ValueError):
 
 @dataclass(frozen=True)
 class Scenario:
-    """Piecewise-constant twist commands: ``times[k]`` starts ``twists[k]``."""
+    """
+    Piecewise-constant twist commands: ``times[k]`` starts ``twists[k]``.
+
+    Start times [s] are finite, >= 0 and increasing; ``duration`` [s] is finite and after the
+    last start; each twist is 3 finite numbers. Anything else raises :class:`ScenarioError`.
+    """
 
     name: str
     times: Tuple[float, ...]
@@ -39,9 +44,15 @@ class Scenario:
     def __post_init__(self):
         if len(self.times) != len(self.twists) or not self.times:
             raise ScenarioError(f'scenario {self.name!r}: needs one twist per start time')
-        if any(b <= a for a, b in zip(self.times, self.times[1:])) or self.times[0] < 0.0:
-            raise ScenarioError(f'scenario {self.name!r}: start times must be >= 0 and '
-                                'increasing')
+        for index, start in enumerate(self.times):
+            if not (math.isfinite(start) and start >= 0.0):
+                raise ScenarioError(f'scenario {self.name!r}: segment {index}: start time t '
+                                    f'must be a finite number >= 0, got {start!r}')
+        if any(b <= a for a, b in zip(self.times, self.times[1:])):
+            raise ScenarioError(f'scenario {self.name!r}: start times must be increasing')
+        if not (math.isfinite(self.duration) and self.duration > 0.0):
+            raise ScenarioError(f'scenario {self.name!r}: duration must be a finite number '
+                                f'> 0, got {self.duration!r}')
         if not self.duration > self.times[-1]:
             raise ScenarioError(f'scenario {self.name!r}: duration must be after the last '
                                 'segment start')
@@ -60,6 +71,27 @@ class Scenario:
         """Yield (start, end, twist) of each segment."""
         ends = self.times[1:] + (self.duration,)
         yield from zip(self.times, ends, self.twists)
+
+
+def require_control_steps(scenario: Scenario, rate_hz: float) -> int:
+    """
+    Return the control steps of ``scenario`` at ``rate_hz`` [Hz], as the runners count them.
+
+    Raises
+    ------
+    ScenarioError
+        If the scenario lasts less than one control period ``1 / rate_hz``: a run of it would
+        have no control step, and no report.
+
+    """
+    period = 1.0 / rate_hz
+    # The runners take round(duration * rate) steps; the tolerance keeps a duration of
+    # exactly one period (0.001 s at 1 kHz) from failing on its last bit.
+    if scenario.duration * rate_hz < 1.0 - 1e-9:
+        raise ScenarioError(f'scenario {scenario.name!r}: duration must be at least one '
+                            f'control period (1/controller.rate_hz = {period:g} s), got '
+                            f'{scenario.duration:g} s')
+    return int(round(scenario.duration * rate_hz))
 
 
 def _step() -> Scenario:
@@ -136,7 +168,7 @@ def load_scenario_file(path: str) -> Scenario:
         try:
             start = float(segment['t'])
             twist = tuple(float(x) for x in segment['twist'])
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise ScenarioError(f'scenario file {path}: segment {index} must have a number t '
                                 'and three numbers in twist') from None
         if len(twist) != 3:
@@ -147,9 +179,13 @@ def load_scenario_file(path: str) -> Scenario:
     duration = document.get('duration', times[-1] + 1.0)
     if isinstance(duration, bool) or not isinstance(duration, (int, float)):
         raise ScenarioError(f'scenario file {path}: duration must be a number')
+    try:
+        duration = float(duration)
+    except OverflowError:
+        duration = math.inf         # an integer beyond the float range: refused as not finite
     name = os.path.splitext(os.path.basename(path))[0]
     try:
-        return Scenario(name, tuple(times), tuple(twists), float(duration))
+        return Scenario(name, tuple(times), tuple(twists), duration)
     except ScenarioError as error:
         raise ScenarioError(f'scenario file {path}: {error}') from None
 

@@ -37,7 +37,7 @@ from ssl_omni_control.params import (ConfigError, DOUBLE, INTEGER, OmniParams, p
 from ssl_omni_sim.envelope import compute_envelope
 from ssl_omni_sim.lockstep import run_lockstep
 from ssl_omni_sim.report import analyse, RunReport
-from ssl_omni_sim.scenarios import get_scenario, Scenario
+from ssl_omni_sim.scenarios import get_scenario, require_control_steps, Scenario, ScenarioError
 
 #: This module's name: what the fork server of the workers imports.
 WORKER_MODULE = 'ssl_omni_sim.sweep'
@@ -125,15 +125,46 @@ class ParamRange:
         """Return the unit of the parameter (the schema's)."""
         return SPECS_BY_NAME[self.name].unit
 
-    def values(self, points: int = DEFAULT_POINTS) -> Tuple[Any, ...]:
-        """Return the values of the range (``points`` of them if it has no step)."""
+    def count(self, points: int = DEFAULT_POINTS) -> int:
+        """
+        Return how many values :meth:`values` gives, computed without building them.
+
+        Raises
+        ------
+        ValueError
+            For fewer than 2 ``points``, or a range whose count is not even a finite number.
+
+        """
         if self.step is None:
             if points < 2:
                 raise ValueError(f'--points must be at least 2, got {points}')
-            raw = np.linspace(self.low, self.high, points)
+            return points
+        # HI is included when it is within rounding of the grid: the 1e-12 and 1e-9.
+        intervals = (self.high - self.low) / self.step * (1.0 + 1e-12) + 1e-9
+        if not math.isfinite(intervals):
+            raise ValueError(f'the range {self.name}={self.text} has more than '
+                             f'{MAX_VARIANTS} values')
+        return int(math.floor(intervals)) + 1
+
+    def values(self, points: int = DEFAULT_POINTS) -> Tuple[Any, ...]:
+        """
+        Return the values of the range (``points`` of them if it has no step).
+
+        Raises
+        ------
+        ValueError
+            For more than :data:`MAX_VARIANTS` values (refused before any is built), or
+            values of an integer parameter that are not integers.
+
+        """
+        count = self.count(points)
+        if count > MAX_VARIANTS:
+            raise ValueError(f'the range {self.name}={self.text} has {count} values, more than '
+                             f'{MAX_VARIANTS}')
+        if self.step is None:
+            raw = np.linspace(self.low, self.high, count)
         else:
-            count = int(math.floor((self.high - self.low) / self.step * (1.0 + 1e-12) + 1e-9))
-            raw = self.low + self.step * np.arange(count + 1)
+            raw = self.low + self.step * np.arange(count)
         values = [float(f'{value:.12g}') for value in raw]
         if self.integer:
             if any(value != round(value) for value in values):
@@ -217,10 +248,11 @@ def grid(ranges: Sequence[ParamRange], points: int = DEFAULT_POINTS
     names = [item.name for item in ranges]
     if len(set(names)) != len(names):
         raise ValueError('each parameter may be swept once: ' + ', '.join(names))
-    axes = [item.values(points) for item in ranges]
-    size = math.prod(len(axis) for axis in axes)
+    # Counted before any value is built: a tiny STEP would otherwise fill the memory first.
+    size = math.prod(item.count(points) for item in ranges)
     if size > MAX_VARIANTS:
         raise ValueError(f'the grid has {size} variants, more than {MAX_VARIANTS}')
+    axes = [item.values(points) for item in ranges]
     return [tuple(zip(names, combination)) for combination in itertools.product(*axes)]
 
 
@@ -252,12 +284,19 @@ def describe(overrides: Sequence[Tuple[str, Any]]) -> str:
 
 
 def validate(base: Mapping[str, Any], variants: Sequence[Sequence[Tuple[str, Any]]],
-             source: str = '') -> None:
-    """Check every variant before any run; raise ValueError naming the first invalid one."""
+             source: str = '', *, scenarios: Sequence[Scenario] = ()) -> None:
+    """
+    Check every variant before any run; raise ValueError naming the first invalid one.
+
+    A variant is invalid when :func:`variant_params` refuses it, or when one of
+    ``scenarios`` lasts less than one of its control periods (the run would be empty).
+    """
     for overrides in dict.fromkeys(tuple(item) for item in variants):
         try:
-            variant_params(base, overrides)
-        except ConfigError as error:
+            params = variant_params(base, overrides)
+            for scenario in scenarios:
+                require_control_steps(scenario, params.controller.rate_hz)
+        except (ConfigError, ScenarioError) as error:
             where = f'{source}: ' if source else ''
             raise ValueError(f'{where}variant {describe(overrides) or "(the file)"}: '
                              f'{error}') from None
@@ -364,6 +403,7 @@ class _Worker:
         try:
             params = variant_params(self.base, overrides)
             scenario = self.scenarios[key]
+            require_control_steps(scenario, params.controller.rate_hz)
             report = analyse(run_lockstep(params, scenario), scenario)
             figures = run_figures(report, float(np.mean(params.robot.wheel_distances)))
             if self.mu is not None:
@@ -591,7 +631,7 @@ def run_sweep_command(arguments: argparse.Namespace) -> int:
     base = read_config(arguments.config)
     scenario = get_scenario(arguments.scenario, seed=arguments.seed)
     variants = grid(arguments.param, arguments.points)
-    validate(base, variants, arguments.config)
+    validate(base, variants, arguments.config, scenarios=(scenario,))
     started = time.perf_counter()
     with _progress_bar(len(variants), 'sweep', arguments.quiet) as bar:
         outcomes = evaluate(base, {scenario.name: scenario},

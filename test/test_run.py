@@ -221,3 +221,13 @@ def test_domain_id_out_of_range_is_refused():
     result = _run('--config', REPORT_CONFIG, '--domain-id', '300')
     assert result.returncode == 2
     assert 'must be a ROS domain id in [0, 232]' in result.stderr
+
+
+def test_scenario_shorter_than_a_control_period_is_refused(tmp_path):
+    """0.4 ms at 1 kHz has no control step: refused with one line before anything starts."""
+    path = tmp_path / 'tiny.yaml'
+    path.write_text('duration: 0.0004\nsegments:\n  - {t: 0.0, twist: [0.5, 0.0, 0.0]}\n')
+    result = _run('--config', REPORT_CONFIG, '--scenario', str(path))
+    assert result.returncode == 2
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert 'duration must be at least one control period' in result.stderr

@@ -10,6 +10,7 @@ import io
 import itertools
 import os
 import sys
+import time
 
 from matplotlib.image import imread
 import numpy as np
@@ -168,6 +169,65 @@ def test_parse_range_values():
     assert sweep.parse_range('plant.noise_seed=0:4:2').values() == (0, 2, 4)
 
 
+def test_range_count_is_the_number_of_values_built():
+    """count() gives len(values()) without building them; the values are those of before."""
+    cases = {
+        ('robot.mass=1:2:0.1', 5): (1.0, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7, 1.8, 1.9, 2.0),
+        ('robot.mass=0.3:0.9:0.2', 5): (0.3, 0.5, 0.7, 0.9),     # 2.9999999999999996 steps
+        ('robot.mass=1:2:0.3', 5): (1.0, 1.3, 1.6, 1.9),
+        ('motor.gear_ratio=2:3:0.4', 5): (2.0, 2.4, 2.8),
+        ('robot.inertia=0.004:0.016', 3): (0.004, 0.01, 0.016),
+        ('plant.noise_seed=0:4:2', 5): (0, 2, 4),
+    }
+    for (text, points), expected in cases.items():
+        item = sweep.parse_range(text)
+        assert item.values(points) == expected, text
+        assert item.count(points) == len(expected), text
+
+
+def test_tiny_step_is_refused_before_any_value_is_built():
+    """robot.mass=1:2:1e-12 (10^12 values) is refused at once, not after filling the memory."""
+    item = sweep.parse_range('robot.mass=1:2:1e-12')
+    started = time.perf_counter()
+    assert item.count() == 1_000_000_000_002      # the inclusive-end rule of values()
+    with pytest.raises(ValueError) as caught:
+        sweep.grid([item])
+    assert str(caught.value) == 'the grid has 1000000000002 variants, more than 1000000'
+    with pytest.raises(ValueError) as caught:
+        item.values()
+    assert str(caught.value) == ('the range robot.mass=1:2:1e-12 has 1000000000002 values, '
+                                 'more than 1000000')
+    overflowing = sweep.parse_range('robot.mass=-1e308:1e308:1')
+    with pytest.raises(ValueError) as caught:
+        sweep.grid([overflowing])
+    assert str(caught.value) == ('the range robot.mass=-1e+308:1e+308:1 has more than 1000000 '
+                                 'values')
+    assert time.perf_counter() - started < 1.0
+
+
+def test_grid_product_is_checked_before_any_axis_is_built(monkeypatch):
+    """Three ranges of 101 values make 1030301 variants: refused without calling values()."""
+    def no_values(self, points=sweep.DEFAULT_POINTS):
+        raise AssertionError(f'values of {self.name} built')
+
+    ranges = [sweep.parse_range(text) for text in
+              ('robot.mass=1:2:0.01', 'robot.inertia=0.004:0.005:0.00001',
+               'motor.gear_ratio=2:3:0.01')]
+    assert [item.count() for item in ranges] == [101, 101, 101]
+    monkeypatch.setattr(sweep.ParamRange, 'values', no_values)
+    with pytest.raises(ValueError) as caught:
+        sweep.grid(ranges)
+    assert str(caught.value) == 'the grid has 1030301 variants, more than 1000000'
+
+
+def test_grid_of_two_ranges_gives_every_combination():
+    """A 3 x 2 grid: the first parameter slowest, the values as the ranges give them."""
+    variants = sweep.grid([sweep.parse_range('motor.gear_ratio=3:4:0.5'),
+                           sweep.parse_range('robot.inertia=0.006:0.01')], 2)
+    assert variants == [(('motor.gear_ratio', gear), ('robot.inertia', inertia))
+                        for gear, inertia in itertools.product(GEARS, INERTIAS)]
+
+
 BAD_INPUTS = {
     'unknown scenario': (['--param', 'motor.gear_ratio=2:3', '--scenario', 'no_such'],
                          "unknown scenario 'no_such'"),
@@ -184,6 +244,13 @@ BAD_INPUTS = {
     'too large step': (['--param', 'motor.gear_ratio=2:3:2'], 'STEP <= HI - LO'),
     'not finite': (['--param', 'motor.gear_ratio=2:inf'], 'finite'),
     'integer parameter': (['--param', 'plant.noise_seed=0:1.5'], 'integer parameter'),
+    'tiny step': (['--param', 'robot.mass=1:2:1e-12'],
+                  'the grid has 1000000000002 variants, more than 1000000'),
+    'too many --points': (['--param', 'robot.mass=1:2', '--points', '1000000000'],
+                          'the grid has 1000000000 variants, more than 1000000'),
+    'grid too large': (['--param', 'robot.mass=1:2:0.001', '--param',
+                        'motor.gear_ratio=2:3:0.001'],
+                       'the grid has 1002001 variants, more than 1000000'),
     'invalid variant': (['--param', 'motor.gear_ratio=0:2:1'],
                         "variant motor.gear_ratio=0: parameter 'motor.gear_ratio' must be > 0"),
     'invalid variant of a grid': (['--param', 'motor.gear_efficiency=0.5:1.5:0.5', '--param',
