@@ -154,6 +154,7 @@ class OmniController:
         self._feedback = state[2 * count:3 * count]
         self._integral = state[3 * count:4 * count]
         self._history = state[4 * count:]
+        self._newest = self._history[:count]
         self._period = gains.period
         controller = setup.params.controller
         self._cmd_vel_timeout = controller.cmd_vel_timeout
@@ -274,16 +275,21 @@ class OmniController:
             self.saturated_steps += 1
         else:
             self._integral += product[self._count:2 * self._count]
-        self._remember(currents - product[2 * self._count:])
+        if self._history.shape[0]:
+            self._shift_history()
+            np.subtract(currents, product[2 * self._count:], out=self._newest)
         return ControlOutput(currents, reference, saturated, True, fresh)
+
+    def _shift_history(self) -> None:
+        """Make room for the newest command's deviation from the feedforward (delay states)."""
+        history = self._history
+        history[self._count:] = history[:-self._count]
 
     def _remember(self, deviations: np.ndarray) -> None:
         """Shift in the newest command's deviation from the feedforward (the delay states)."""
-        history = self._history
-        if history.shape[0]:
-            count = self._count
-            history[count:] = history[:-count]
-            history[:count] = deviations
+        if self._history.shape[0]:
+            self._shift_history()
+            self._newest[:] = deviations
 
     def _reference(self, twist_and_rate) -> WheelReference:
         """Write [omega_ref; omega_ref'] (eq. 6) into the state; return the sample."""
