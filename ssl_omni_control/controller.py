@@ -255,9 +255,9 @@ class OmniController:
             if not self._feedback_lost:
                 self.feedback_timeouts += 1
             self._feedback_lost = True
+            # No command goes out, and the delay states are cleared when feedback returns.
             reference = self._reference(self._shaper.step_twist((0.0, 0.0, 0.0),
                                                                 self._period))
-            self._remember(self._zero_output)
             return ControlOutput(self._zero_output.copy(), reference, False, False, fresh)
         if self._feedback_lost:
             self._feedback_lost = False
@@ -275,21 +275,12 @@ class OmniController:
             self.saturated_steps += 1
         else:
             self._integral += product[self._count:2 * self._count]
-        if self._history.shape[0]:
-            self._shift_history()
+        history = self._history
+        if history.shape[0]:
+            # Shift in the newest command's deviation from the feedforward (delay states).
+            history[self._count:] = history[:-self._count]
             np.subtract(currents, product[2 * self._count:], out=self._newest)
         return ControlOutput(currents, reference, saturated, True, fresh)
-
-    def _shift_history(self) -> None:
-        """Make room for the newest command's deviation from the feedforward (delay states)."""
-        history = self._history
-        history[self._count:] = history[:-self._count]
-
-    def _remember(self, deviations: np.ndarray) -> None:
-        """Shift in the newest command's deviation from the feedforward (the delay states)."""
-        if self._history.shape[0]:
-            self._shift_history()
-            self._newest[:] = deviations
 
     def _reference(self, twist_and_rate) -> WheelReference:
         """Write [omega_ref; omega_ref'] (eq. 6) into the state; return the sample."""

@@ -326,11 +326,11 @@ def _command_run(arguments: argparse.Namespace) -> int:
                           f'({params.controller.rate_hz:g} Hz) in a lockstep run; --realtime '
                           'runs them at different rates', plant_params.plant.rate_hz)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    domain = run_domain(arguments.domain_id)
     started = time.monotonic()
     try:
         record = run_nodes(params, flat, scenario, realtime=arguments.realtime,
-                           plant_flat=plant_flat, record=arguments.record,
-                           domain_id=arguments.domain_id)
+                           plant_flat=plant_flat, record=arguments.record, domain_id=domain)
     except RuntimeError as error:   # the run stalled or lost messages
         print(f'ssl_omni run: error: {error}', file=sys.stderr)
         return 1
@@ -342,7 +342,7 @@ def _command_run(arguments: argparse.Namespace) -> int:
     else:
         print(format_report(report))
         print(f'  ({"real time" if arguments.realtime else "lockstep over DDS"} in ROS '
-              f'domain {run_domain(arguments.domain_id)}: {elapsed:.1f} s wall for '
+              f'domain {domain}: {elapsed:.1f} s wall for '
               f'{scenario.duration:g} s simulated)')
     if arguments.plot:
         from ssl_omni_sim.plots import plot_run
