@@ -13,7 +13,7 @@ export ROS_LOG_DIR ?= $(CURDIR)/.ros_log
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
 
-.PHONY: all venv test demo lint bench clean
+.PHONY: all venv test test-all demo lint bench soak clean
 
 all: test
 
@@ -28,7 +28,13 @@ venv: $(STAMP)
 
 test: $(STAMP)
 	mkdir -p $(ROS_LOG_DIR)
-	$(BIN)/python -m pytest test
+	$(BIN)/python -m pytest test -m "not slow"
+
+# Everything, the slow suites too (DDS fuzzing, two hosts in network namespaces);
+# PYTEST_MARK=slow runs only those (CI, after make test).
+test-all: $(STAMP)
+	mkdir -p $(ROS_LOG_DIR)
+	$(BIN)/python -m pytest test $(if $(PYTEST_MARK),-m "$(PYTEST_MARK)")
 
 demo: $(STAMP)
 	mkdir -p $(ROS_LOG_DIR)

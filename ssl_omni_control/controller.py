@@ -16,11 +16,19 @@ and the tests. Each control step:
 With no wheel feedback for ``controller.feedback_timeout`` the output is zero current; when
 feedback returns, the reference restarts from the measured twist, with empty integrators.
 
+What the core accepts is bounded, so that no input can make it produce a non-finite number: a
+measured wheel speed beyond :data:`FEEDBACK_SPEED_FACTOR` times the no-load speed the supply
+allows is refused as a bad measurement, and a design is refused before it is installed unless
+its law stays finite for every input within those bounds. Should a step still produce a
+non-finite current, it is a fault: zero current, the loop's memory cleared, counted in
+:attr:`OmniController.faults`.
+
 Gains are designed by :func:`prepare_setup` (validation and Riccati solve, off the control
-path) and swapped in whole by :meth:`OmniController.apply`.
+path) and swapped in whole by :meth:`OmniController.apply`, bumplessly: the integrators are
+re-set so that the new law gives the current the old one gave in the same state.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 from typing import NamedTuple, Optional, Tuple
 
@@ -35,14 +43,39 @@ from ssl_omni_control.reference import (ReferenceLimits, ReferenceShaper, wheel_
 from ssl_omni_control.siso import design_siso
 
 
+#: A measured wheel speed beyond this many times the no-load speed at the supply voltage
+#: (:meth:`~ssl_omni_control.dynamics.OmniModel.free_speed_limit`) is no measurement.
+FEEDBACK_SPEED_FACTOR = 4.0
+#: The time [s] of the largest speed error the integrators may hold when a design's output is
+#: checked for finiteness (:func:`prepare_setup`).
+INTEGRATOR_CHECK_SECONDS = 10.0
+#: A law whose output can exceed this many amperes for bounded inputs is refused.
+MAX_LAW_OUTPUT = 1e150
+
+MODES = ('lqr', 'siso')
+
+
 def design_loop(params: OmniParams, model: OmniModel) -> LoopGains:
-    """Return the gains of ``params.controller.mode`` for ``model`` at the control rate."""
+    """
+    Return the gains of ``params.controller.mode`` for ``model`` at the control rate.
+
+    Raises
+    ------
+    ValueError
+        If the design fails, for any reason (an overflow, a Riccati equation with no
+        stabilising solution, an unstable closed loop), with the reason.
+
+    """
     controller = params.controller
-    if controller.mode == 'siso':
-        return design_siso(model, controller.siso, controller.rate_hz)
-    if controller.mode == 'lqr':
+    if controller.mode not in MODES:
+        raise ValueError(f"controller.mode must be 'lqr' or 'siso', got {controller.mode!r}")
+    try:
+        if controller.mode == 'siso':
+            return design_siso(model, controller.siso, controller.rate_hz)
         return design_lqr(model, controller.lqr, controller.rate_hz)
-    raise ValueError(f"controller.mode must be 'lqr' or 'siso', got {controller.mode!r}")
+    except (ArithmeticError, ValueError, np.linalg.LinAlgError) as error:
+        text = str(error) or error.__class__.__name__
+        raise ValueError(f'the {controller.mode} design fails: {text}') from None
 
 
 @dataclass(frozen=True)
@@ -58,17 +91,86 @@ def prepare_setup(params: OmniParams, model: OmniModel) -> ControllerSetup:
     """
     Design the gains and limits of ``params`` for ``model`` (may take milliseconds).
 
+    Both modes are designed, the one in force and the other, so that a value only the other
+    mode uses is refused now rather than when the mode is switched.
+
     Raises
     ------
     ValueError
-        If the design fails (for example an unstable LQR).
+        If a design fails (for example an unstable LQR or an overflow), or if the law could
+        give a non-finite or absurd current for inputs within the bounds the controller
+        accepts (see :func:`check_law_bounded`).
 
     """
     if params.robot != model.params.robot:
         raise ValueError('the wheel layout and the robot values are read-only at run time')
-    return ControllerSetup(params=params,
-                           limits=ReferenceLimits.from_params(params, model),
-                           gains=design_loop(params, model))
+    limits = ReferenceLimits.from_params(params, model)
+    other = MODES[1 - MODES.index(params.controller.mode)]
+    other_params = replace(params, controller=replace(params.controller, mode=other))
+    setup = ControllerSetup(params=params, limits=limits, gains=design_loop(params, model))
+    check_law_bounded(setup, model)
+    check_law_bounded(ControllerSetup(params=other_params, limits=limits,
+                                      gains=design_loop(other_params, model)), model)
+    return setup
+
+
+def max_feedback_speed(params: OmniParams, model: OmniModel) -> float:
+    """Return the largest wheel speed [rad/s] the controller accepts as a measurement."""
+    return FEEDBACK_SPEED_FACTOR * model.free_speed_limit(params.motor.supply_voltage)
+
+
+def check_law_bounded(setup: ControllerSetup, model: OmniModel) -> None:
+    """
+    Refuse a setup whose law could output a non-finite or absurd current.
+
+    The law is linear in [omega_ref; omega_ref'; omega; z; j_{k-1..k-d}] (see
+    :class:`OmniController`); each input is bounded: the reference by the limits (the wheel
+    speeds by ``max_wheel_speed``, their rates by the acceleration limits through (1/r) M),
+    the measured speeds by :func:`max_feedback_speed`, the integrators by
+    :data:`INTEGRATOR_CHECK_SECONDS` of the largest speed error, the delay states by twice the
+    current limit. The largest output is then sum_j |G_ij| bound_j.
+
+    Raises
+    ------
+    ValueError
+        If that bound exceeds :data:`MAX_LAW_OUTPUT` amperes or is not finite.
+
+    """
+    gains, limits = setup.gains, setup.limits
+    count = model.wheel_count
+    rows = np.abs(model.M) / model.wheel_radius
+    rate = rows @ np.array([limits.max_linear_acceleration, limits.max_linear_acceleration,
+                            limits.max_angular_acceleration])
+    speed = max_feedback_speed(setup.params, model)
+    error = speed + limits.max_wheel_speed
+    bounds = np.concatenate((np.full(count, limits.max_wheel_speed), rate,
+                             np.full(count, speed),
+                             np.full(count, INTEGRATOR_CHECK_SECONDS * error),
+                             np.full(gains.delay.shape[1], 2.0 * setup.params.motor.max_current)))
+    law = _law_matrix(setup, model)
+    with np.errstate(over='ignore', invalid='ignore'):
+        largest = float(np.max(np.abs(law) @ bounds))
+    if not largest <= MAX_LAW_OUTPUT:
+        raise ValueError(f'the {gains.mode} gains could command {largest:.3g} A for inputs '
+                         f'within bounds (limit {MAX_LAW_OUTPUT:g} A): refused')
+
+
+def _law_matrix(setup: ControllerSetup, model: OmniModel) -> np.ndarray:
+    """
+    Return the gain G of j = G X, X = [omega_ref; omega_ref'; omega; z; j_{k-1..k-d}].
+
+    j = K_p E (omega_ref - omega) + K_i z - K_delay [u_{k-1}; ...] + j_ff, with the feedforward
+    of eq. (21), j_ff = (C_j omega_ref + H_j omega_ref') / k_j, when it is on.
+    """
+    gains = setup.gains
+    error_gain = gains.proportional @ gains.error_map   # K_p E
+    reference_gain = np.array(error_gain)
+    acceleration_gain = np.zeros_like(reference_gain)
+    if setup.params.controller.feedforward:
+        reference_gain = reference_gain + model.C_j / model.k_j
+        acceleration_gain = model.H_j / model.k_j
+    return np.hstack((reference_gain, acceleration_gain, -error_gain, gains.integral,
+                      -gains.delay))
 
 
 _FLOAT64 = np.dtype(np.float64)
@@ -82,6 +184,8 @@ class ControlOutput(NamedTuple):
     saturated: bool
     feedback_ok: bool
     command_fresh: bool
+    #: The law gave a non-finite current: the output is zero and the loop's memory cleared.
+    fault: bool = False
 
 
 def _finite_vector(name: str, value, length: int) -> np.ndarray:
@@ -118,6 +222,8 @@ class OmniController:
         self.saturated_steps = 0
         self.command_timeouts = 0
         self.feedback_timeouts = 0
+        #: Steps whose law gave a non-finite current (zero current was sent instead).
+        self.faults = 0
         self._command_was_fresh = False
 
     def _install(self, setup: ControllerSetup) -> None:
@@ -126,15 +232,11 @@ class OmniController:
         # as one row block per term of X = [omega_ref; omega_ref'; omega; z; history]. The
         # delay states are the past deviations u = j - j_ff: the LQR is designed on the
         # deviation from the reference, so the history must not hold (and cancel) j_ff.
-        gains, model, count = setup.gains, self.model, self._count
+        gains, count = setup.gains, self._count
+        gain = _law_matrix(setup, self.model)
         error_gain = gains.proportional @ gains.error_map   # K_p E
-        reference_gain = np.array(error_gain)
-        acceleration_gain = np.zeros_like(reference_gain)
-        if setup.params.controller.feedforward:
-            reference_gain = reference_gain + model.C_j / model.k_j
-            acceleration_gain = model.H_j / model.k_j
-        gain = np.hstack((reference_gain, acceleration_gain, -error_gain,
-                          gains.integral, -gains.delay))
+        reference_gain = gain[:, :count]
+        acceleration_gain = gain[:, count:2 * count]
         # The rows below the gain give the integrator's increment T E (omega_ref - omega),
         # then the feedforward j_ff alone.
         increment = np.zeros_like(gain)
@@ -160,6 +262,7 @@ class OmniController:
         self._cmd_vel_timeout = controller.cmd_vel_timeout
         self._feedback_timeout = controller.feedback_timeout
         self._max_current = setup.params.motor.max_current
+        self._max_feedback_speed = max_feedback_speed(setup.params, self.model)
         self._setup = setup
 
     @property
@@ -197,18 +300,39 @@ class OmniController:
         """Return a copy of the integral states z [rad]."""
         return self._integral.copy()
 
+    @property
+    def max_feedback_speed(self) -> float:
+        """Return the largest |wheel speed| [rad/s] :meth:`set_feedback` accepts."""
+        return self._max_feedback_speed
+
     def feedback_age(self, time: float) -> float:
         """Return how old the last wheel feedback is at ``time`` [s] (inf if none yet)."""
         return time - self._feedback_time
 
     def apply(self, setup: ControllerSetup) -> None:
-        """Swap in a setup made by :func:`prepare_setup`, whole; the reference stays."""
+        """
+        Swap in a setup made by :func:`prepare_setup`, whole; the reference stays.
+
+        Bumpless: the integrators are re-set so that, in the state the loop is in, the new law
+        gives the current the old one gave (least squares where K_i is singular). With SISO's
+        ``body_consistent`` feedback the integral current is kept in range(M): those loops
+        never see the wheels-fighting mode, so a fighting current the integrators held (under
+        ``raw`` feedback, or an LQR) would stand for ever; it is dropped at the switch.
+        """
         if setup.gains.period != self._setup.gains.period:
             raise ValueError('controller.rate_hz is read-only at run time')
-        if setup.gains.mode != self._setup.gains.mode:
-            self._integral[:] = 0.0
+        count = self._count
+        previous = self._gain[:count] @ self._state
         self._shaper.limits = setup.limits
         self._install(setup)
+        self._integral[:] = 0.0
+        target = previous - self._gain[:count] @ self._state
+        if setup.gains.mode == 'siso' and setup.params.controller.siso.feedback == \
+                'body_consistent':
+            target -= self.model.null_projector @ target
+        if np.all(np.isfinite(target)):
+            integral = np.linalg.lstsq(setup.gains.integral, target, rcond=None)[0]
+            self._integral[:] = integral
 
     def set_command(self, twist, time: float) -> None:
         """Take a body twist [v, v_n, omega] commanded at ``time`` [s]; raise if not finite."""
@@ -217,15 +341,31 @@ class OmniController:
         self._command_time = float(time)
 
     def set_feedback(self, wheel_speeds, time: float) -> None:
-        """Take measured wheel speeds [rad/s] at ``time`` [s]; raise if malformed."""
+        """
+        Take measured wheel speeds [rad/s] at ``time`` [s].
+
+        Raises
+        ------
+        ValueError
+            If the speeds are not n finite numbers, or one is beyond
+            :attr:`max_feedback_speed` (no motor turns that fast: a broken measurement); the
+            last good feedback stays, and its age keeps growing.
+
+        """
         if type(wheel_speeds) is np.ndarray and wheel_speeds.dtype is _FLOAT64 \
                 and wheel_speeds.shape == self._shape:
             # The common case (a plant's or an adapter's array): check the floats directly.
-            if not all(map(math.isfinite, wheel_speeds.tolist())):
-                raise ValueError(f'wheel speeds must be finite, got {wheel_speeds.tolist()}')
-            self._feedback[:] = wheel_speeds
+            values = wheel_speeds.tolist()
+            if not all(map(math.isfinite, values)):
+                raise ValueError(f'wheel speeds must be finite, got {values}')
         else:
-            self._feedback[:] = _finite_vector('wheel speeds', wheel_speeds, self._count)
+            wheel_speeds = _finite_vector('wheel speeds', wheel_speeds, self._count)
+            values = wheel_speeds.tolist()
+        limit = self._max_feedback_speed
+        if max(values) > limit or min(values) < -limit:
+            raise ValueError(f'wheel speeds must be within +-{limit:.6g} rad/s (4 times the '
+                             f'no-load speed), got {values}')
+        self._feedback[:] = wheel_speeds
         self._feedback_time = float(time)
 
     def reset(self) -> None:
@@ -269,9 +409,13 @@ class OmniController:
         currents = product[:self._count]
         values = currents.tolist()
         largest = max(max(values), -min(values))
+        if not largest < math.inf:  # inf, or nan (comparisons with nan are false)
+            return self._fault(reference, fresh)
         saturated = largest > self._max_current
         if saturated:
             currents *= self._max_current / largest
+            # The product can round a hair past the limit (5.000000000000001 A).
+            np.clip(currents, -self._max_current, self._max_current, out=currents)
             self.saturated_steps += 1
         else:
             self._integral += product[self._count:2 * self._count]
@@ -281,6 +425,13 @@ class OmniController:
             history[self._count:] = history[:-self._count]
             np.subtract(currents, product[2 * self._count:], out=self._newest)
         return ControlOutput(currents, reference, saturated, True, fresh)
+
+    def _fault(self, reference: WheelReference, fresh: bool) -> ControlOutput:
+        """Zero current for a non-finite law output; clear what the loop remembers."""
+        self.faults += 1
+        self._integral[:] = 0.0
+        self._history[:] = 0.0
+        return ControlOutput(self._zero_output.copy(), reference, False, True, fresh, True)
 
     def _reference(self, twist_and_rate) -> WheelReference:
         """Write [omega_ref; omega_ref'] (eq. 6) into the state; return the sample."""

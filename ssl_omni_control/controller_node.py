@@ -31,7 +31,7 @@ from msg_adapters import (array_to_float64_multi_array, array_to_twist_stamped,
                           twist_stamped_to_array, twist_to_array, wheel_joint_names)
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data, QoSProfile
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from ssl_omni_control.controller import OmniController, prepare_setup
 from ssl_omni_control.dynamics import OmniModel
@@ -39,10 +39,19 @@ from ssl_omni_control.params import OmniParams
 from ssl_omni_control.ros_params import NodeParameters, run_node
 from std_msgs.msg import Float64MultiArray
 
-#: Commands must be fresh: only the newest one matters, so keep one.
-COMMAND_QOS = QoSProfile(depth=1)
+#: Every command is read and the newest valid one stands: a queue of one would let a bad or
+#: foreign message overtake a good one before the callback runs (ros2_controllers keep 10).
+COMMAND_QOS = QoSProfile(depth=10)
+#: Wheel states stream at the plant's rate, best effort (a lost sample is replaced by the
+#: next), with the same queue: a bad sample must not push out the good one before it.
+STATE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT,
+                       history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.VOLATILE)
 #: In lockstep every message is answered: reliable, and room for the few in flight.
 LOCKSTEP_QOS = QoSProfile(depth=10)
+#: In lockstep a cmd_vel may be stamped ahead of the newest time the node knows (the driver
+#: answers the plant's clock, which can reach it before the state does) by this much [s];
+#: a stamp further ahead is a bad stamp and is dropped.
+LOCKSTEP_STAMP_LEAD = 0.1
 DIAGNOSTICS_PERIOD = 1.0
 WARN_THROTTLE = 1.0
 #: Control periods kept for the jitter figures (two seconds at 1 kHz).
@@ -63,6 +72,8 @@ class OmniControllerNode(Node):
         self._last_rejection = ''
         self._window_steps = 0
         self._window_saturated = 0
+        self._window_faults = 0
+        self._newest_state_time = -math.inf
         self._window_start = self._now()
         self._lock = threading.Lock()
         self._periods = collections.deque(maxlen=JITTER_WINDOW)
@@ -73,9 +84,8 @@ class OmniControllerNode(Node):
         self._answered_time = -math.inf
         self._command_stamp = -math.inf
         command_qos = LOCKSTEP_QOS if self._lockstep else COMMAND_QOS
-        # Wheel states stream at the plant's rate; a lost sample is replaced by the next one
-        # (in lockstep none may be lost).
-        state_qos = LOCKSTEP_QOS if self._lockstep else qos_profile_sensor_data
+        # In lockstep no wheel state may be lost.
+        state_qos = LOCKSTEP_QOS if self._lockstep else STATE_QOS
 
         # The control loop and its inputs share one group, so they never run concurrently even
         # under a multi-threaded executor; gains are designed in the parameter callback.
@@ -131,6 +141,10 @@ class OmniControllerNode(Node):
             return
         try:
             stamp = time_to_seconds(msg.header.stamp)
+            known = max(self._now(), self._newest_state_time)
+            if stamp > known + LOCKSTEP_STAMP_LEAD:
+                raise ValueError(f'stamp {stamp:.9f} s is in the future (newest time known '
+                                 f'{known:.9f} s; a negative age is a bad stamp)')
             self._controller.set_command(twist_stamped_to_array(msg), stamp)
         except (MessageError, ValueError) as error:
             self._reject(f'cmd_vel dropped: {error}')
@@ -155,6 +169,7 @@ class OmniControllerNode(Node):
             self._reject(f'wheel_states dropped: {error}')
             return
         if self._lockstep:
+            self._newest_state_time = max(self._newest_state_time, stamp)
             self._pending_state_time = stamp
             self._answer_state()
         elif self._on_feedback:
@@ -182,8 +197,21 @@ class OmniControllerNode(Node):
         if setup is not None:
             self._controller.apply(setup)
         output = self._controller.step(time_now)
-        self._currents_publisher.publish(array_to_float64_multi_array(output.currents))
-        if self._reference_publisher is not None:
+        try:
+            currents = array_to_float64_multi_array(output.currents)
+        except MessageError as error:
+            # The core returns zero current for a non-finite law output, so this is never
+            # reached; should it be, the motors get zero, never an exception.
+            self.get_logger().error(f'currents not finite, zero sent: {error}',
+                                    throttle_duration_sec=WARN_THROTTLE)
+            currents = array_to_float64_multi_array([0.0] * self._model.wheel_count)
+            output = output._replace(fault=True)
+        self._currents_publisher.publish(currents)
+        if output.fault:
+            self._window_faults += 1
+            self.get_logger().error('control law gave a non-finite current: zero sent, '
+                                    'integrators cleared', throttle_duration_sec=WARN_THROTTLE)
+        elif self._reference_publisher is not None:
             self._reference_publisher.publish(
                 array_to_twist_stamped(output.reference.twist, time_now))
         self._window_steps += 1
@@ -194,9 +222,11 @@ class OmniControllerNode(Node):
         elapsed = now - self._window_start
         with self._lock:
             steps, saturated = self._window_steps, self._window_saturated
-            self._window_steps = self._window_saturated = 0
+            faults = self._window_faults
+            self._window_steps = self._window_saturated = self._window_faults = 0
         self._window_start = now
-        self._diagnostics_publisher.publish(self.diagnostics(steps, saturated, elapsed, now))
+        self._diagnostics_publisher.publish(
+            self.diagnostics(steps, saturated, elapsed, now, faults=faults))
 
     def period_jitter(self):
         """Return the median and 99th percentile of |wall-clock period - nominal| [s]."""
@@ -209,14 +239,18 @@ class OmniControllerNode(Node):
                 deviations[min(len(deviations) - 1, int(0.99 * len(deviations)))])
 
     def diagnostics(self, steps: int, saturated: int, elapsed: float,
-                    now: Optional[float] = None) -> DiagnosticArray:
+                    now: Optional[float] = None, *, faults: int = 0) -> DiagnosticArray:
         """Return the diagnostics of a window of ``steps`` control steps over ``elapsed`` s."""
         controller = self._controller
         params = controller.params.controller
         feedback_ok = now is not None and controller.feedback_age(now) <= params.feedback_timeout
         status = DiagnosticStatus(name='omni_controller: wheel speed control',
                                   hardware_id='ssl_omni_control')
-        if not feedback_ok:
+        if faults:
+            status.level = DiagnosticStatus.ERROR
+            status.message = (f'fault: the control law gave a non-finite current in {faults} '
+                              'steps (zero current sent)')
+        elif not feedback_ok:
             status.level = DiagnosticStatus.ERROR
             status.message = 'no wheel_states feedback: commanding zero current'
         elif saturated:
@@ -236,6 +270,7 @@ class OmniControllerNode(Node):
             'saturated_fraction': f'{saturated / steps:.4f}' if steps else '0',
             'cmd_vel_timeouts': str(controller.command_timeouts),
             'feedback_timeouts': str(controller.feedback_timeouts),
+            'faults': str(controller.faults),
             'last_rejection': self._last_rejection,
         }
         status.values = [KeyValue(key=key, value=value) for key, value in values.items()]

@@ -72,6 +72,9 @@ POSITIVE = Rule(lambda x: x > 0.0, 'must be > 0')
 NON_NEGATIVE = Rule(lambda x: x >= 0.0, 'must be >= 0')
 EFFICIENCY = Rule(lambda x: 0.0 < x <= 1.0, 'must be in (0, 1]')
 ANY = Rule(lambda x: True, 'must be a finite number')
+#: robot.wheel_distance: 0 (its default) means "not given: robot.wheel_distances holds l_i".
+DISTANCE_OR_UNSET = Rule(lambda x: x >= 0.0,
+                         'must be > 0, or 0 (the default) when robot.wheel_distances is given')
 
 
 @dataclass(frozen=True)
@@ -112,7 +115,7 @@ PARAMETER_SPECS: Tuple[ParamSpec, ...] = (
           'Wheel axis offsets beta_i (eq. 1); empty means zero for every wheel.'),
     _spec('robot.wheel_distance', DOUBLE, 0.0, 'm',
           'Common distance l from the reference point to every wheel (eq. 1); '
-          'give this or robot.wheel_distances.', POSITIVE),
+          'give this or robot.wheel_distances (0: not given).', DISTANCE_OR_UNSET),
     _spec('robot.wheel_distances', DOUBLE_ARRAY, [], 'm',
           'Per-wheel distances l_i (eq. 1); give this or robot.wheel_distance.'),
     _spec('robot.wheel_radius', DOUBLE, None, 'm', 'Wheel radius r (eq. 1).', POSITIVE),
@@ -395,7 +398,12 @@ def check_names(flat: Mapping[str, Any],
 
 def resolve_values(flat: Mapping[str, Any],
                    specs: Iterable[ParamSpec] = PARAMETER_SPECS) -> Dict[str, Any]:
-    """Return every parameter of ``specs``, type-checked, with defaults filled in."""
+    """
+    Return every parameter of ``specs``, type-checked, with defaults filled in.
+
+    A default passes the same checks as a given value: a node, which declares every default,
+    and a tool, which reads only what the file gives, then validate the same values alike.
+    """
     values = {}
     for spec in specs:
         if spec.name in flat and flat[spec.name] is not None:
@@ -403,7 +411,7 @@ def resolve_values(flat: Mapping[str, Any],
         elif spec.required:
             raise ConfigError(spec.name, 'is required')
         else:
-            values[spec.name] = spec.default
+            values[spec.name] = _coerce(spec, spec.default)
     return values
 
 
@@ -506,7 +514,33 @@ def _robot_params(values: Mapping[str, Any]) -> RobotParams:
                           'must give a layout with rank(M) = 3 (the robot cannot move in '
                           'every direction: wheels parallel or all on one line)',
                           values['robot.wheel_angles_deg'])
+    condition = layout_condition(matrix)
+    if not condition <= MAX_LAYOUT_CONDITION:
+        raise ConfigError('robot.wheel_angles_deg',
+                          f'must give a layout with cond(M, rotation column / mean l) <= '
+                          f'{MAX_LAYOUT_CONDITION:g} (got {condition:.4g}: some direction needs '
+                          f'that many times the wheel speed of another; wheels nearly '
+                          f'parallel)', values['robot.wheel_angles_deg'])
     return robot
+
+
+#: The largest :func:`layout_condition` a wheel layout may have. The usual SSL layouts have
+#: 1.41 (symmetric, 3 to 5 wheels) to 1.7 (front wheels at +-60 deg); 100 is a layout in which
+#: one direction of motion needs 100 times the wheel speed of another (wheels 1 deg from
+#: parallel give 115).
+MAX_LAYOUT_CONDITION = 100.0
+
+
+def layout_condition(matrix: np.ndarray) -> float:
+    """
+    Return the 2-norm condition number of M (eq. 2) with its rotation column made unitless.
+
+    The third column of M is in metres (l_i cos beta_i); dividing it by its mean magnitude
+    makes the figure independent of the robot's size, so it measures the layout alone.
+    """
+    scaled = np.array(matrix, dtype=float)
+    scaled[:, 2] /= max(float(np.mean(np.abs(scaled[:, 2]))), np.finfo(float).tiny)
+    return float(np.linalg.cond(scaled))
 
 
 def flatten(tree: Mapping[str, Any], prefix: str = '') -> Dict[str, Any]:

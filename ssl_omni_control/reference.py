@@ -106,6 +106,12 @@ def _limit_velocity(twist: Twist, limits: ReferenceLimits, rows: _WheelRows) -> 
     v, v_n, omega = twist
     speed = math.hypot(v, v_n)
     if speed > limits.max_linear_velocity:
+        if speed == math.inf:
+            # |[v, v_n]| overflows for huge finite components: the direction comes from the
+            # components scaled by the larger one (a factor of 0 would stop the robot).
+            largest = max(abs(v), abs(v_n))
+            v, v_n = v / largest, v_n / largest
+            speed = math.hypot(v, v_n)
         factor = limits.max_linear_velocity / speed
         v, v_n = v * factor, v_n * factor
     omega = min(max(omega, -limits.max_angular_velocity), limits.max_angular_velocity)

@@ -158,6 +158,9 @@ class NodeParameters:
                 self._on_change(params)
         except ValueError as error:
             return SetParametersResult(successful=False, reason=str(error))
+        except Exception as error:  # noqa: B902 -- an escape would kill the node: refuse
+            return SetParametersResult(successful=False,
+                                       reason=f'refused: {error.__class__.__name__}: {error}')
         self._flat = changed
         self.params = params
         return SetParametersResult(successful=True)

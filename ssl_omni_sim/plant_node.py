@@ -37,8 +37,9 @@ from ssl_omni_sim.plant import OmniPlant, PlantInputError
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-#: Only the newest current command matters.
-COMMAND_QOS = QoSProfile(depth=1)
+#: Every command is read and the newest valid one stands: a queue of one would let a bad or
+#: foreign message overtake a good one before the callback runs (ros2_controllers keep 10).
+COMMAND_QOS = QoSProfile(depth=10)
 #: /clock as the ROS 2 time source expects it: reliable, keep the last.
 CLOCK_QOS = QoSProfile(depth=1)
 WARN_THROTTLE = 1.0

@@ -75,7 +75,7 @@ def test_missing_required(flat, name):
 
 
 @pytest.mark.parametrize('name', ['robot.mass', 'robot.inertia', 'robot.wheel_radius',
-                                  'robot.wheel_distance', 'motor.resistance',
+                                  'motor.resistance',
                                   'motor.torque_constant', 'motor.gear_ratio',
                                   'motor.max_current', 'motor.supply_voltage'])
 @pytest.mark.parametrize('value', [0.0, -1.0])
@@ -83,6 +83,16 @@ def test_non_positive(flat, name, value):
     """Mass, inertia, radius, distance, resistance, K and N must be > 0."""
     error = _error(flat, **{name.replace('.', '__'): value})
     assert str(error) == f"parameter '{name}' must be > 0 (got {value!r})"
+
+
+def test_wheel_distance_zero_means_not_given(flat):
+    """Distance 0 (its default) asks for per-wheel distances; a negative one breaks the rule."""
+    error = _error(flat, robot__wheel_distance=0.0)
+    assert str(error) == ("parameter 'robot.wheel_distance' is required "
+                          '(or robot.wheel_distances, one per wheel), > 0')
+    error = _error(flat, robot__wheel_distance=-1.0)
+    assert str(error) == ("parameter 'robot.wheel_distance' must be > 0, or 0 (the default) "
+                          'when robot.wheel_distances is given (got -1.0)')
 
 
 @pytest.mark.parametrize('value', [0.0, -0.5, 1.01])
