@@ -44,6 +44,12 @@ bench: $(STAMP)
 	mkdir -p $(ROS_LOG_DIR)
 	$(BIN)/python -m bench.run
 
+# Both nodes in closed loop on a random scenario; memory, rate and latency per minute.
+SOAK_MINUTES ?= 10
+soak: $(STAMP)
+	mkdir -p $(ROS_LOG_DIR)
+	$(BIN)/python -m bench.soak --minutes $(SOAK_MINUTES)
+
 lint: $(STAMP)
 	$(BIN)/python -m pytest test/test_lint.py
 

@@ -40,7 +40,10 @@ def real(value: object, where: str, field: str = '') -> float:
         if isinstance(value, (bool, np.bool_)) or not isinstance(value, Real):
             raise MessageError(label(where, field),
                                f'expected a real number, got {type(value).__name__}')
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # an int beyond the doubles
+            raise MessageError(label(where, field), f'not finite ({value!r:.40})') from None
     if not isfinite(value):
         raise MessageError(label(where, field), f'not finite ({value!r})')
     return value
@@ -94,7 +97,14 @@ def vector(values: object, length: Optional[int], where: str,
         raise MessageError(where, f'expected numbers, got an array of dtype {arr.dtype}')
     if length is not None and arr.shape[0] != length:
         raise MessageError(where, f'expected {length} values, got {arr.shape[0]}')
-    items = arr.tolist() if arr.dtype.kind == 'f' else [float(v) for v in arr.tolist()]
+    if arr.dtype == np.float64:
+        items = arr.tolist()
+    elif arr.dtype.kind == 'f':
+        # float16/32 widen exactly; a long double beyond the doubles becomes inf (refused).
+        with np.errstate(over='ignore'):
+            items = arr.astype(np.float64).tolist()
+    else:
+        items = [float(v) for v in arr.tolist()]
     if not all(map(isfinite, items)):
         raise_non_finite(items, where, fields)
     return items

@@ -170,9 +170,13 @@ def read_yaw(q: Union[Quaternion, Sequence[float]], where: str) -> float:
         w = real(q.w, where, 'w')
     else:
         x, y, z, w = vector(q, 4, where, QUATERNION_FIELDS)
-    norm = math.hypot(x, y, z, w)
-    if norm == 0.0:
+    # Scaled by the largest component first: the norm of huge components overflows, that of
+    # subnormal ones loses every digit.
+    largest = max(abs(x), abs(y), abs(z), abs(w))
+    if largest == 0.0:
         raise MessageError(where, 'zero quaternion, no orientation')
+    x, y, z, w = x / largest, y / largest, z / largest, w / largest
+    norm = math.hypot(x, y, z, w)
     x, y, z, w = x / norm, y / norm, z / norm, w / norm
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 

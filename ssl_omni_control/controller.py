@@ -189,7 +189,15 @@ class ControlOutput(NamedTuple):
 
 
 def _finite_vector(name: str, value, length: int) -> np.ndarray:
-    array = np.array(value, dtype=float)
+    try:
+        array = np.asarray(value)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f'{name} must be {length} real numbers ({error})') from None
+    if array.dtype.kind not in 'fiu':  # no bools, complex numbers, strings or objects
+        raise ValueError(f'{name} must be {length} real numbers, got an array of '
+                         f'{array.dtype}')
+    with np.errstate(over='ignore'):
+        array = array.astype(float)
     if array.shape != (length,):
         raise ValueError(f'{name} must have {length} values, got shape {array.shape}')
     if not np.isfinite(array).all():

@@ -36,7 +36,7 @@ from sensor_msgs.msg import JointState
 from ssl_omni_control.controller import OmniController, prepare_setup
 from ssl_omni_control.dynamics import OmniModel
 from ssl_omni_control.params import OmniParams
-from ssl_omni_control.ros_params import NodeParameters, run_node
+from ssl_omni_control.ros_params import clipped, NodeParameters, run_node
 from std_msgs.msg import Float64MultiArray
 
 #: Every command is read and the newest valid one stands: a queue of one would let a bad or
@@ -122,7 +122,7 @@ class OmniControllerNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _reject(self, text: str) -> None:
-        self._last_rejection = text
+        self._last_rejection = text = clipped(text)
         self.get_logger().warning(text, throttle_duration_sec=WARN_THROTTLE)
 
     def _prepare_retune(self, params: OmniParams) -> None:
@@ -132,12 +132,23 @@ class OmniControllerNode(Node):
         with self._lock:
             self._pending_setup = setup
 
-    def _on_twist(self, msg: Twist) -> None:
-        self._take_twist(msg, twist_to_array)
+    def _arrival(self, info) -> float:
+        """
+        Return when a message reached this host, on the node's clock [s].
 
-    def _on_twist_stamped(self, msg: TwistStamped) -> None:
+        DDS stamps each sample on reception (``received_timestamp``, this host's system
+        clock); a sample that waited in the queue (the node stalled) is as old as it is,
+        whatever the clocks of other hosts say.
+        """
+        waited = max(0.0, (time.time_ns() - info['received_timestamp']) * 1e-9)
+        return self._now() - waited
+
+    def _on_twist(self, msg: Twist, info) -> None:
+        self._take_twist(msg, twist_to_array, info)
+
+    def _on_twist_stamped(self, msg: TwistStamped, info) -> None:
         if not self._lockstep:
-            self._take_twist(msg, twist_stamped_to_array)
+            self._take_twist(msg, twist_stamped_to_array, info)
             return
         try:
             stamp = time_to_seconds(msg.header.stamp)
@@ -152,16 +163,19 @@ class OmniControllerNode(Node):
         self._command_stamp = max(self._command_stamp, stamp)
         self._answer_state()
 
-    def _take_twist(self, msg, convert) -> None:
+    def _take_twist(self, msg, convert, info) -> None:
         try:
-            self._controller.set_command(convert(msg), self._now())
+            self._controller.set_command(convert(msg), self._arrival(info))
         except (MessageError, ValueError) as error:
             self._reject(f'cmd_vel dropped: {error}')
 
-    def _on_wheel_states(self, msg: JointState) -> None:
+    def _on_wheel_states(self, msg: JointState, info) -> None:
         try:
             _, velocities, _ = joint_state_to_arrays(msg, self._names)
-            stamp = time_to_seconds(msg.header.stamp) if self._lockstep else self._now()
+            # Off lockstep the feedback is as old as its arrival: a sample that waited in the
+            # queue longer than feedback_timeout (a stalled node) is no fresh feedback.
+            stamp = (time_to_seconds(msg.header.stamp) if self._lockstep
+                     else self._arrival(info))
             if self._lockstep and stamp <= self._answered_time:
                 return  # a state the plant sent again while it waited: answered already
             self._controller.set_feedback(velocities, stamp)

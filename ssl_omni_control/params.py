@@ -72,6 +72,8 @@ POSITIVE = Rule(lambda x: x > 0.0, 'must be > 0')
 NON_NEGATIVE = Rule(lambda x: x >= 0.0, 'must be >= 0')
 EFFICIENCY = Rule(lambda x: 0.0 < x <= 1.0, 'must be in (0, 1]')
 ANY = Rule(lambda x: True, 'must be a finite number')
+#: plant.encoder_noise_std: beyond this the noisy speeds mean nothing (and can overflow).
+ENCODER_NOISE = Rule(lambda x: 0.0 <= x <= 1000.0, 'must be in [0, 1000] rad/s')
 #: robot.wheel_distance: 0 (its default) means "not given: robot.wheel_distances holds l_i".
 DISTANCE_OR_UNSET = Rule(lambda x: x >= 0.0,
                          'must be > 0, or 0 (the default) when robot.wheel_distances is given')
@@ -152,7 +154,7 @@ PARAMETER_SPECS: Tuple[ParamSpec, ...] = (
     _spec('plant.real_time_factor', DOUBLE, 1.0, '1',
           'Simulated seconds per wall-clock second; 0 runs as fast as it can.', NON_NEGATIVE),
     _spec('plant.encoder_noise_std', DOUBLE, 0.0, 'rad/s',
-          'Standard deviation of the white noise on the measured wheel speeds.', NON_NEGATIVE,
+          'Standard deviation of the white noise on the measured wheel speeds.', ENCODER_NOISE,
           read_only=False),
     _spec('plant.noise_seed', INTEGER, 0, '', 'Seed of the encoder noise generator.',
           NON_NEGATIVE),

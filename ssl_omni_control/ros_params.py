@@ -22,7 +22,7 @@ from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
 from ssl_omni_control.params import (BOOL, check_names, ConfigError, DOUBLE, DOUBLE_ARRAY,
-                                     EFFICIENCY, INTEGER, NON_NEGATIVE, OmniParams,
+                                     EFFICIENCY, ENCODER_NOISE, INTEGER, NON_NEGATIVE, OmniParams,
                                      PARAMETER_SPECS, params_from_flat, ParamSpec, POSITIVE,
                                      STRING)
 
@@ -50,6 +50,7 @@ _RANGES = {
     POSITIVE: (0.0, float('inf')),
     NON_NEGATIVE: (0.0, float('inf')),
     EFFICIENCY: (0.0, 1.0),
+    ENCODER_NOISE: (0.0, 1000.0),
 }
 
 
@@ -122,15 +123,38 @@ class NodeParameters:
                           if name in self._specs})
         self._flat: Dict[str, Any] = {}
         for spec in self._specs.values():
-            if spec.required or spec.default == []:
+            if spec.required:  # always given (checked above): declared by type
                 declared = node.declare_parameter(spec.name, _PARAMETER_TYPES[spec.kind],
                                                   _descriptor(spec))
+            elif spec.default == []:
+                declared = self._declare_empty_array(spec)
             else:
                 declared = node.declare_parameter(spec.name, spec.default, _descriptor(spec))
             self._flat[spec.name] = _plain(declared.value)
         self.params = params_from_flat(self._flat)
         node.add_pre_set_parameters_callback(self._coerce_changes)
         node.add_on_set_parameters_callback(self._validate_changes)
+
+    def _declare_empty_array(self, spec: ParamSpec) -> Parameter:
+        """
+        Declare a double array whose default is empty, with that value.
+
+        rclpy infers no type from an empty list (it takes it for a byte array), and a
+        parameter declared by type alone stays uninitialised, which makes GetParameters (and
+        ``ros2 param dump``) answer nothing for a whole request that names it. So it is
+        declared writable, set to the empty double array unless the file gave it, and only
+        then made read-only where the schema says so.
+        """
+        node = self._node
+        descriptor = _descriptor(spec)
+        writable = ParameterDescriptor()
+        writable.name, writable.type = descriptor.name, descriptor.type
+        declared = node.declare_parameter(spec.name, _PARAMETER_TYPES[spec.kind], writable)
+        if declared.value is None:
+            declared = Parameter(spec.name, _PARAMETER_TYPES[spec.kind], [])
+            node.set_parameters([declared])
+        node.set_descriptor(spec.name, descriptor)
+        return node.get_parameter(spec.name)
 
     def _coerce_overrides(self) -> None:
         # rclpy compares the type of a params-file value with the declared type before any
@@ -164,6 +188,15 @@ class NodeParameters:
         self._flat = changed
         self.params = params
         return SetParametersResult(successful=True)
+
+
+#: The longest rejection text a node logs or reports (a message's values can be 10^4 long).
+MAX_REASON_LENGTH = 240
+
+
+def clipped(text: str, limit: int = MAX_REASON_LENGTH) -> str:
+    """Return ``text`` cut to ``limit`` characters, marked with '...' where it was cut."""
+    return text if len(text) <= limit else text[:limit - 3] + '...'
 
 
 def run_node(node_factory: Callable[[], Node], name: str,

@@ -655,8 +655,8 @@ class OmniPlant:
         Raises
         ------
         PlantInputError
-            For a wrong shape or a non-finite value, or both ``wheel_speeds`` and ``twist``;
-            the state is then unchanged.
+            For a wrong shape or a non-finite value, a state so large that its kinetic energy
+            overflows, or both ``wheel_speeds`` and ``twist``; the state is then unchanged.
 
         """
         n = self._count
@@ -670,6 +670,12 @@ class OmniPlant:
         angles = np.zeros(n) if wheel_angles is None else np.array(
             _as_vector(wheel_angles, n, 'wheel_angles'))
         start = np.zeros(3) if pose is None else _as_vector(pose, 3, 'pose')
+        with np.errstate(over='ignore', invalid='ignore'):
+            derived = [self._kinetic_energy(speeds), *(self._twist_map @ speeds),
+                       *(self._projector @ speeds), *speeds]
+        if not all(map(math.isfinite, derived)):
+            raise PlantInputError('the initial state must have a finite kinetic energy (got '
+                                  f'wheel speeds {np.asarray(speeds).tolist()} rad/s)')
         self._set_state(speeds, angles)
         self._pose = (float(start[0]), float(start[1]), se2.wrap_angle(float(start[2])))
         self._twist = tuple((self._twist_map @ speeds).tolist())

@@ -32,7 +32,7 @@ from rclpy.qos import qos_profile_sensor_data, QoSProfile
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from ssl_omni_control.params import OmniParams
-from ssl_omni_control.ros_params import NodeParameters, run_node
+from ssl_omni_control.ros_params import clipped, NodeParameters, run_node
 from ssl_omni_sim.plant import OmniPlant, PlantInputError
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
@@ -126,7 +126,7 @@ class OmniPlantNode(Node):
         try:
             self._plant.command(float64_multi_array_to_array(msg, len(self._names)))
         except (MessageError, PlantInputError) as error:
-            self._last_rejection = f'wheel_current_commands dropped: {error}'
+            self._last_rejection = clipped(f'wheel_current_commands dropped: {error}')
             self.get_logger().warning(self._last_rejection, throttle_duration_sec=WARN_THROTTLE)
             return
         if self._lockstep:

@@ -488,3 +488,50 @@ def test_switch_to_body_consistent_feedback_drops_the_fighting_current():
         controller.set_feedback(2.0 * fighting, step * PERIOD)
         output = controller.step(step * PERIOD)
         assert np.linalg.norm(model.null_projector @ output.currents) < 1e-9
+
+
+# Found by the fuzz suites.
+
+@pytest.mark.ros
+def test_rejection_text_is_bounded():
+    """A JointState with 10^4 names gives a warning of at most 240 characters, not 139 000."""
+    with ros_context() as context:
+        node = _controller(context)
+        sender = Sender(context=context)
+        with executor_with(context, node, sender) as executor:
+            assert spin_until(executor, lambda: sender.states.get_subscription_count() > 0)
+            names = [f'joint_{i}' for i in range(10_000)]
+            sender.states.publish(JointState(name=names, velocity=[0.0] * 10_000))
+            assert spin_until(executor, lambda: node._last_rejection != '')
+            assert len(node._last_rejection) == 240
+            assert node._last_rejection.startswith('wheel_states dropped:')
+            assert node._last_rejection.endswith('...')
+
+
+@pytest.mark.ros
+def test_feedback_that_waited_in_the_queue_is_not_fresh():
+    """Samples queued while the node stalled are as old as their arrival: zero current."""
+    with ros_context() as context:
+        node = _controller(context)
+        sender = Sender(context=context)
+        currents = []
+        sender.create_subscription(Float64MultiArray, 'wheel_current_commands',
+                                   lambda msg: currents.append(list(msg.data)), 100)
+        with executor_with(context, node, sender) as executor:
+            assert spin_until(executor, lambda: sender.states.get_subscription_count() > 0
+                              and sender.twist.get_subscription_count() > 0)
+            for _ in range(50):  # a live loop: feedback and a command
+                sender.states.publish(_states([0.0] * 4))
+                sender.twist.publish(_twist(0.5))
+                spin_until(executor, lambda: False, timeout=0.005)
+            assert spin_until(executor, lambda: currents and any(currents[-1]))
+            for _ in range(5):  # the node stalls while the last samples arrive
+                sender.states.publish(_states([0.0] * 4))
+            time.sleep(0.5)  # ten times controller.feedback_timeout
+            currents.clear()
+            spin_until(executor, lambda: False, timeout=0.3)
+            # The first few were on their way before the stall; taken as fresh, the queued
+            # samples would give feedback_timeout (50 periods) of current after it.
+            after = currents[10:]
+            assert len(after) > 50
+            assert all(value == 0.0 for command in after for value in command)
