@@ -87,8 +87,19 @@ def augmented_model(model: OmniModel, period: float,
     B_aug = [[B_d], [0]], with (A_d, B_d) the exact ZOH of eq. (26); for d > 0, B_d acts on
     the oldest command and the newest enters a shift register.
     """
-    count = model.wheel_count
     state, inputs = model.discretized(1.0 / period, input_kind='current')
+    return augment(state, inputs, period, delay_steps)
+
+
+def augment(state: np.ndarray, inputs: np.ndarray, period: float,
+            delay_steps: int = 0) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return (A_aug, B_aug) of :func:`augmented_model` for a discrete model (A_d, B_d).
+
+    ``state`` and ``inputs`` are square, of one size (n wheels, or the coordinates of a
+    subspace of wheel speeds such as range(M)).
+    """
+    count = state.shape[0]
     size = (2 + delay_steps) * count
     a_aug = np.zeros((size, size))
     b_aug = np.zeros((size, count))

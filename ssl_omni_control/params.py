@@ -211,6 +211,12 @@ PARAMETER_SPECS: Tuple[ParamSpec, ...] = (
           'Loop delay (command out to feedback in, beyond the sample itself) the LQR design '
           'compensates: 0 for a loop closed in one step, 2 or more over a network.',
           NON_NEGATIVE, read_only=False),
+    _spec('controller.lqr.feedback', STRING, 'body_consistent', '',
+          "'body_consistent': the LQR acts on range(M) only (the body's three modes) and leaves "
+          "the wheels-fighting mode of n > 3 wheels to its own damping, as SISO's "
+          "body_consistent does; 'full': on every wheel mode (that light mode then rings at "
+          'the current limit when the loop delay exceeds the design).',
+          choices=('body_consistent', 'full'), read_only=False),
     _spec('controller.cmd_vel_timeout', DOUBLE, 0.5, 's',
           'A cmd_vel older than this brings the reference to zero; 0 disables.', NON_NEGATIVE,
           read_only=False),
@@ -309,6 +315,7 @@ class LqrParams:
     q_integral: float
     r_current: float
     delay_steps: int
+    feedback: str = 'body_consistent'
 
 
 @dataclass(frozen=True)

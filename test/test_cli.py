@@ -133,7 +133,14 @@ def test_gains_json_lqr_checks_against_an_independent_riccati_solution():
     a, b, q, r = (np.array(design[key]) for key in ('A', 'B', 'Q', 'R'))
     riccati = solve_discrete_are(a, b, q, r)
     gain = np.linalg.solve(r + b.T @ riccati @ b, b.T @ riccati @ a)
-    assert_allclose(design['K'], gain, rtol=1e-8, atol=1e-10)
+    assert_allclose(design['K_design'], gain, rtol=1e-8, atol=1e-10)
+    # The default design is on range(M) (3 coordinates), lifted to the 4 wheels block by block.
+    basis = np.array(design['U'])
+    assert basis.shape == (4, 3)
+    assert_allclose(basis.T @ basis, np.eye(3), atol=1e-12)
+    lifted = np.hstack([basis @ gain[:, 3 * i:3 * i + 3] @ basis.T
+                        for i in range(gain.shape[1] // 3)])
+    assert_allclose(design['K'], lifted, rtol=1e-8, atol=1e-10)
     assert design['states'][:2] == ['speed_error_1', 'speed_error_2']
     assert len(design['states']) == 8 + 4 * design['delay_steps']
     assert max(design['closed_loop_poles']['magnitude']) < 1.0

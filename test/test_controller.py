@@ -61,7 +61,8 @@ def _design_model(model, delay):
 @pytest.mark.parametrize('layout', sorted(LAYOUTS))
 def test_lqr_gain_against_python_control(layout, delay):
     """K equals python-control's dlqr on a design model rebuilt here from eq. (21)."""
-    params, model = make(**LAYOUTS[layout], **{'controller.lqr.delay_steps': delay})
+    params, model = make(**LAYOUTS[layout], **{'controller.lqr.delay_steps': delay,
+                                               'controller.lqr.feedback': 'full'})
     gains = design_loop(params, model)
     count = model.wheel_count
     a_aug, b_aug = _design_model(model, delay)
@@ -77,6 +78,37 @@ def test_lqr_gain_against_python_control(layout, delay):
     # The delay states add poles at the origin, known only to about 1e-8.
     assert_allclose(sorted(gains.details['closed_loop_poles']['magnitude']),
                     sorted(np.abs(poles)), rtol=1e-8, atol=1e-6)
+
+
+@pytest.mark.parametrize('delay', [0, 2])
+@pytest.mark.parametrize('layout', sorted(LAYOUTS))
+def test_body_consistent_lqr_is_the_range_block_of_the_full_design(layout, delay):
+    """
+    The default LQR equals python-control's full dlqr projected on range(M), block by block.
+
+    The model is block diagonal in range(M) and null(Mᵀ) (H_r vanishes on null(Mᵀ)), and Q,
+    R are multiples of I, so the full design is the range design plus a null design; the
+    default keeps the first: K = E K_full E per block, E = M M⁺. For 3 wheels E = I.
+    """
+    params, model = make(**LAYOUTS[layout], **{'controller.lqr.delay_steps': delay})
+    assert params.controller.lqr.feedback == 'body_consistent'
+    gains = design_loop(params, model)
+    count = model.wheel_count
+    a_aug, b_aug = _design_model(model, delay)
+    lqr = params.controller.lqr
+    q = np.diag([lqr.q_speed] * count + [lqr.q_integral] * count + [0.0] * (delay * count))
+    oracle, _, _ = control.dlqr(a_aug, b_aug, q, lqr.r_current * np.eye(count))
+    projector = model.M @ np.linalg.pinv(model.M)
+    projected = np.hstack([projector @ oracle[:, i * count:(i + 1) * count] @ projector
+                           for i in range(2 + delay)])
+    assert_allclose(np.hstack((gains.proportional, -gains.integral, gains.delay)), projected,
+                    rtol=1e-7, atol=1e-9)
+    assert_allclose(gains.error_map, projector, atol=1e-12)
+    # No current into the fighting mode, whatever the state.
+    assert_allclose(model.null_projector @ np.hstack((gains.proportional, gains.integral,
+                                                      gains.delay)), 0.0, atol=1e-12)
+    if count == 3:
+        assert_allclose(projected, oracle, atol=1e-12)
 
 
 @pytest.mark.parametrize('layout', sorted(LAYOUTS))
@@ -100,17 +132,63 @@ def test_body_consistent_siso_tolerates_loop_delay(layout):
         assert max(np.abs(closed_loop_poles(model, raw, 2))) > 1.0
 
 
-def test_delay_compensation_keeps_the_loop_stable_over_a_network():
-    """A design for 2 periods of delay is stable from 0 to 4; one without it is not at 4."""
+@pytest.mark.parametrize('feedback, margin', [('full', (4, 2)), ('body_consistent', (5, 4))])
+def test_delay_compensation_keeps_the_loop_stable_over_a_network(feedback, margin):
+    """
+    A design for 2 periods of delay is stable up to more delay than one without it.
+
+    Full feedback: to 4 periods against 2; on range(M) alone, without the light fighting
+    mode: to 5 against 4.
+    """
     from ssl_omni_control.loop import closed_loop_poles
-    params, model = make(**{'controller.lqr.delay_steps': 2})
+    compensated_margin, naive_margin = margin
+    params, model = make(**{'controller.lqr.delay_steps': 2, 'controller.lqr.feedback': feedback})
     compensated = design_loop(params, model)
-    for plant_delay in range(5):
+    for plant_delay in range(compensated_margin + 1):
         assert max(np.abs(closed_loop_poles(model, compensated, plant_delay))) < 1.0
-    params, model = make(**{'controller.lqr.delay_steps': 0})
+    assert max(np.abs(closed_loop_poles(model, compensated, compensated_margin + 1))) > 1.0
+    params, model = make(**{'controller.lqr.delay_steps': 0, 'controller.lqr.feedback': feedback})
     naive = design_loop(params, model)
-    assert max(np.abs(closed_loop_poles(model, naive, 0))) < 1.0
-    assert max(np.abs(closed_loop_poles(model, naive, 4))) > 1.0
+    assert max(np.abs(closed_loop_poles(model, naive, naive_margin))) < 1.0
+    assert max(np.abs(closed_loop_poles(model, naive, naive_margin + 1))) > 1.0
+
+
+@pytest.mark.parametrize('feedback, saturated', [('full', True), ('body_consistent', False)])
+def test_lqr_on_a_starved_loop(feedback, saturated):
+    """
+    A loop stepped every third plant period with two periods of feedback delay and noise.
+
+    What a CPU-starved controller does (found over DDS under load): with full feedback the
+    wheels-fighting mode rings at the current limit while the robot stands still; on
+    range(M) alone there is no such mode to ring.
+    """
+    from ssl_omni_sim.plant import OmniPlant
+    params, model = make(**{'controller.lqr.feedback': feedback})
+    plant, controller = OmniPlant(params), OmniController(params, model=model)
+    rng = np.random.default_rng(0)
+    sample = plant.reset()
+    delayed = [sample.measured_wheel_speeds] * 3
+    limited = steps = 0
+    fighting = 0.0
+    for k in range(3000):
+        time_now = k * PERIOD
+        controller.set_command((0.5, 0.0, 0.0) if time_now < 1.0 else (0.0, 0.0, 0.0),
+                               time_now)
+        if k % 3 == 0:
+            controller.set_feedback(delayed[0] + rng.normal(0.0, 0.01, 4), time_now)
+            output = controller.step(time_now)
+            plant.command(output.currents)
+            if time_now > 2.0:
+                steps += 1
+                limited += output.saturated
+        sample = plant.step()
+        delayed = delayed[1:] + [sample.measured_wheel_speeds]
+        if time_now > 2.0:
+            fighting = max(fighting, sample.null_space_speed)
+    assert (limited / steps > 0.5) == saturated
+    assert (fighting > 5.0) == saturated
+    if not saturated:
+        assert limited == 0 and fighting < 0.1
 
 
 @pytest.mark.parametrize('mode', ['lqr', 'siso'])
