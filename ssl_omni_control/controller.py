@@ -73,7 +73,10 @@ def design_loop(params: OmniParams, model: OmniModel) -> LoopGains:
         if controller.mode == 'siso':
             return design_siso(model, controller.siso, controller.rate_hz)
         return design_lqr(model, controller.lqr, controller.rate_hz)
-    except (ArithmeticError, ValueError, np.linalg.LinAlgError) as error:
+    except ArithmeticError as error:
+        raise ValueError(f'the {controller.mode} design fails: {error.__class__.__name__} '
+                         '(a value too large or too small for the design)') from None
+    except (ValueError, np.linalg.LinAlgError) as error:
         text = str(error) or error.__class__.__name__
         raise ValueError(f'the {controller.mode} design fails: {text}') from None
 

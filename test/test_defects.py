@@ -291,6 +291,7 @@ def test_huge_finite_wheel_speeds_are_refused(speeds):
     assert np.all(np.isfinite(output.currents)) and not output.fault
 
 
+@pytest.mark.filterwarnings('ignore:overflow encountered', 'ignore:invalid value encountered')
 def test_non_finite_law_output_is_a_fault_with_zero_current():
     """Defect 3: a law that overflows gives zero current and a fault, never NaN."""
     params, model = _report()
