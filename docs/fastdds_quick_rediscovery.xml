@@ -1,0 +1,24 @@
+<?xml version="1.0" encoding="UTF-8" ?>
+<!--
+  Fast DDS participant profile that shortens rediscovery after a node restarts: participants
+  announce themselves every 0.5 s instead of 3 s (leaseAnnouncement), and a silent peer is
+  dropped after 2 s instead of 20 s (leaseDuration). Measured on this project's loop: plant
+  restart to tracking, median 2.2 s -> 1.6 s. Cost: more discovery traffic, and a peer that
+  stalls for 2 s is dropped and rediscovered. Use it with
+    export FASTRTPS_DEFAULT_PROFILES_FILE=/path/to/fastdds_quick_rediscovery.xml
+  before starting every node. See the README's "Reliability" section.
+-->
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <participant profile_name="quick_rediscovery" is_default_profile="true">
+      <rtps>
+        <builtin>
+          <discovery_config>
+            <leaseDuration><sec>2</sec><nanosec>0</nanosec></leaseDuration>
+            <leaseAnnouncement><sec>0</sec><nanosec>500000000</nanosec></leaseAnnouncement>
+          </discovery_config>
+        </builtin>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
