@@ -205,6 +205,14 @@ class TwoHosts:
             _ip('link', 'set', 'lo', 'up', namespace=namespace)
             _ip('addr', 'add', f'{address}/24', 'dev', link, namespace=namespace)
             _ip('link', 'set', link, 'up', namespace=namespace)
+        # A DDS participant takes the interfaces as they are when it starts: wait until both
+        # ends have carrier, so none starts on a link that is not yet up.
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and not all(
+                'LOWER_UP' in _ip('link', 'show', link, namespace=namespace)
+                for namespace, link in ((self.robot, self.robot_link),
+                                        (self.base, self.base_link))):
+            time.sleep(0.05)
 
     def set_link(self, up: bool) -> float:
         """Bring the robot's end of the link up or down; return ``time.time()`` before it."""
@@ -225,12 +233,6 @@ class TwoHosts:
 @pytest.fixture
 def two_hosts():
     """Yield a :class:`TwoHosts`, removed afterwards whatever happens; skip without netns."""
-    if os.environ.get('SSL_OMNI_TWO_HOSTS') != '1':
-        # Open: it passed in seven runs early on 2026-12-15, then on the same machine the
-        # nodes started in the namespaces stopped receiving each other's data (a participant
-        # started later in the same namespace does receive it); under investigation.
-        pytest.skip('opt-in while open (set SSL_OMNI_TWO_HOSTS=1): at start the loop across '
-                    'the namespaces does not close on this machine today, see the README')
     if os.geteuid() != 0:
         pytest.skip('needs root: the test makes network namespaces (ip netns add)')
     if shutil.which('ip') is None:
