@@ -4,7 +4,7 @@ from typing import List
 
 from bench.common import calls_per_second, Figure, REPORT_CONFIG
 import numpy as np
-from ssl_omni_control.controller import design_loop, OmniController
+from ssl_omni_control.controller import design_loop, OmniController, prepare_setup
 from ssl_omni_control.dynamics import OmniModel
 from ssl_omni_control.params import load_params
 
@@ -26,10 +26,14 @@ def run(quick: bool = False) -> List[Figure]:
 
     steps = calls_per_second(control_step, seconds=seconds)
     designs = calls_per_second(lambda: design_loop(params, model), seconds=seconds, batch=5)
+    retunes = calls_per_second(lambda: prepare_setup(params, model), seconds=seconds, batch=5)
+    states = len(design_loop(params, model).details['A'])
     models = calls_per_second(lambda: OmniModel(params), seconds=seconds, batch=5)
     return [
         Figure('controller core step (command, feedback, step)', 1e6 / steps, 'us'),
-        Figure(f'LQR design ({4 * (2 + params.controller.lqr.delay_steps)}-state DARE, '
-               f'delay_steps {params.controller.lqr.delay_steps})', 1e3 / designs, 'ms'),
+        Figure(f'LQR design ({states}-state DARE, delay_steps '
+               f'{params.controller.lqr.delay_steps}, feedback '
+               f'{params.controller.lqr.feedback})', 1e3 / designs, 'ms'),
+        Figure('retune (prepare_setup: both designs, the bound check)', 1e3 / retunes, 'ms'),
         Figure('model build (all matrices of eqs. 1-26)', 1e3 / models, 'ms'),
     ]
