@@ -245,7 +245,7 @@ class OmniController:
         # deviation from the reference, so the history must not hold (and cancel) j_ff.
         gains, count = setup.gains, self._count
         gain = _law_matrix(setup, self.model)
-        error_gain = gains.proportional @ gains.error_map   # K_p E
+        error_gain = -gain[:, 2 * count:3 * count]   # K_p E
         reference_gain = gain[:, :count]
         acceleration_gain = gain[:, count:2 * count]
         # The rows below the gain give the integrator's increment T E (omega_ref - omega),
@@ -374,8 +374,8 @@ class OmniController:
             values = wheel_speeds.tolist()
         limit = self._max_feedback_speed
         if max(values) > limit or min(values) < -limit:
-            raise ValueError(f'wheel speeds must be within +-{limit:.6g} rad/s (4 times the '
-                             f'no-load speed), got {values}')
+            raise ValueError(f'wheel speeds must be within +-{limit:.6g} rad/s '
+                             f'({FEEDBACK_SPEED_FACTOR:g} times the no-load speed), got {values}')
         self._feedback[:] = wheel_speeds
         self._feedback_time = float(time)
 

@@ -31,7 +31,7 @@ from msg_adapters import (array_to_float64_multi_array, array_to_twist_stamped,
                           twist_stamped_to_array, twist_to_array, wheel_joint_names)
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from ssl_omni_control.controller import OmniController, prepare_setup
 from ssl_omni_control.dynamics import OmniModel
@@ -41,13 +41,12 @@ from std_msgs.msg import Float64MultiArray
 
 #: Every command is read and the newest valid one stands: a queue of one would let a bad or
 #: foreign message overtake a good one before the callback runs (ros2_controllers keep 10).
+#: Reliable, so that in lockstep every message is answered, with room for the few in flight.
 COMMAND_QOS = QoSProfile(depth=10)
 #: Wheel states stream at the plant's rate, best effort (a lost sample is replaced by the
-#: next), with the same queue: a bad sample must not push out the good one before it.
-STATE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT,
-                       history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.VOLATILE)
-#: In lockstep every message is answered: reliable, and room for the few in flight.
-LOCKSTEP_QOS = QoSProfile(depth=10)
+#: next), with the same queue: a bad sample must not push out the good one before it. In
+#: lockstep none may be lost: COMMAND_QOS.
+STATE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
 #: In lockstep a cmd_vel may be stamped ahead of the newest time the node knows (the driver
 #: answers the plant's clock, which can reach it before the state does) by this much [s];
 #: a stamp further ahead is a bad stamp and is dropped.
@@ -83,9 +82,8 @@ class OmniControllerNode(Node):
         self._pending_state_time: Optional[float] = None
         self._answered_time = -math.inf
         self._command_stamp = -math.inf
-        command_qos = LOCKSTEP_QOS if self._lockstep else COMMAND_QOS
-        # In lockstep no wheel state may be lost.
-        state_qos = LOCKSTEP_QOS if self._lockstep else STATE_QOS
+        command_qos = COMMAND_QOS
+        state_qos = COMMAND_QOS if self._lockstep else STATE_QOS
 
         # The control loop and its inputs share one group, so they never run concurrently even
         # under a multi-threaded executor; gains are designed in the parameter callback.

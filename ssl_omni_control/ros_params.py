@@ -151,8 +151,7 @@ class NodeParameters:
         writable.name, writable.type = descriptor.name, descriptor.type
         declared = node.declare_parameter(spec.name, _PARAMETER_TYPES[spec.kind], writable)
         if declared.value is None:
-            declared = Parameter(spec.name, _PARAMETER_TYPES[spec.kind], [])
-            node.set_parameters([declared])
+            node.set_parameters([Parameter(spec.name, _PARAMETER_TYPES[spec.kind], [])])
         node.set_descriptor(spec.name, descriptor)
         return node.get_parameter(spec.name)
 

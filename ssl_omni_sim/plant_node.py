@@ -39,6 +39,8 @@ from std_srvs.srv import Trigger
 
 #: Every command is read and the newest valid one stands: a queue of one would let a bad or
 #: foreign message overtake a good one before the callback runs (ros2_controllers keep 10).
+#: Reliable, so that in lockstep every message is answered (the wheel states too), with room
+#: for the few in flight.
 COMMAND_QOS = QoSProfile(depth=10)
 #: /clock as the ROS 2 time source expects it: reliable, keep the last.
 CLOCK_QOS = QoSProfile(depth=1)
@@ -49,8 +51,6 @@ MAX_CATCH_UP_STEPS = 20
 FREE_RUN_TICK = 1e-4
 #: In lockstep, the last state is sent again after this long without an answer [s].
 LOCKSTEP_REPEAT = 0.1
-#: In lockstep every message is answered: reliable, and room for the few in flight.
-LOCKSTEP_QOS = QoSProfile(depth=10)
 
 
 class OmniPlantNode(Node):
@@ -77,13 +77,13 @@ class OmniPlantNode(Node):
         group = MutuallyExclusiveCallbackGroup()
         self.create_subscription(Float64MultiArray, 'wheel_current_commands',
                                  self._on_currents,
-                                 LOCKSTEP_QOS if self._lockstep else COMMAND_QOS,
+                                 COMMAND_QOS,
                                  callback_group=group)
         # Wheel states stream every step; the newest replaces a lost one (in lockstep none
         # may be lost).
         self._states_publisher = self.create_publisher(
             JointState, 'wheel_states',
-            LOCKSTEP_QOS if self._lockstep else qos_profile_sensor_data)
+            COMMAND_QOS if self._lockstep else qos_profile_sensor_data)
         self._odom_publisher = self.create_publisher(Odometry, 'odom', 10)
         self._clock_publisher = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
         self.create_service(Trigger, '~/reset', self._on_reset, callback_group=group)

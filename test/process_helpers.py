@@ -24,7 +24,9 @@ import subprocess
 import sys
 import tempfile
 import time
-from typing import Mapping, Optional, Sequence
+from typing import Dict, List, Mapping, Optional, Sequence, Tuple
+
+import pytest
 
 #: The repository and the folder of the package's console scripts (the running venv's).
 ROOT = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
@@ -174,6 +176,59 @@ class NodeProcess:
     def _read(path: str) -> str:
         with open(path, encoding='utf-8', errors='replace') as stream:
             return stream.read()
+
+
+class ProcessGroup:
+    """
+    The processes of a test, any commands: output to files, checked alive, stopped at the end.
+
+    For tests that start helper scripts beside the nodes (a flood publisher, a fuzzer);
+    :class:`NodeProcess` is one node with its parameters.
+    """
+
+    def __init__(self, folder: str):
+        self._folder = folder
+        self.processes: Dict[str, subprocess.Popen] = {}
+        self._logs = {}
+
+    def start(self, name: str, command: List[str]) -> subprocess.Popen:
+        """Start ``command`` in the repository, its output to ``<folder>/<name>.log``."""
+        log = self._logs[name] = open(os.path.join(self._folder, f'{name}.log'), 'w+',
+                                      encoding='utf-8')
+        process = subprocess.Popen(command, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
+                                   stdin=subprocess.DEVNULL)
+        self.processes[name] = process
+        return process
+
+    def output(self, name: str) -> str:
+        """Return everything process ``name`` has written so far."""
+        log = self._logs[name]
+        log.flush()
+        log.seek(0)
+        return log.read()
+
+    def check(self, finite: Tuple[str, ...] = ()) -> None:
+        """Fail if a process has exited (one of ``finite`` only if it failed)."""
+        for name, process in self.processes.items():
+            code = process.poll()
+            if code is not None and not (name in finite and code == 0):
+                pytest.fail(f'{name} exited with {code}:\n{self.output(name)[-4000:]}')
+
+    def stop(self) -> Dict[str, str]:
+        """Terminate every process (SIGKILL after 10 s); return their outputs by name."""
+        for process in self.processes.values():
+            if process.poll() is None:
+                process.terminate()
+        for process in self.processes.values():
+            try:
+                process.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+        outputs = {name: self.output(name) for name in self.processes}
+        for log in self._logs.values():
+            log.close()
+        return outputs
 
 
 def take_all(subscription, callback) -> int:

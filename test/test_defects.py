@@ -214,6 +214,14 @@ def _controller(context, *overrides):
     return OmniControllerNode(context=context, cli_args=arguments)
 
 
+def _recorded_currents(node):
+    """Return the list into which ``node`` appends every wheel_current_commands it receives."""
+    currents = []
+    node.create_subscription(Float64MultiArray, 'wheel_current_commands',
+                             lambda msg: currents.append(list(msg.data)), 100)
+    return currents
+
+
 def _twist(v):
     msg = Twist()
     msg.linear.x = v
@@ -314,9 +322,7 @@ def test_node_survives_a_huge_finite_wheel_states():
     with ros_context() as context:
         node = _controller(context)
         sender = Sender(context=context)
-        currents = []
-        sender.create_subscription(Float64MultiArray, 'wheel_current_commands',
-                                   lambda msg: currents.append(list(msg.data)), 100)
+        currents = _recorded_currents(sender)
         with executor_with(context, node, sender) as executor:
             assert spin_until(executor, lambda: sender.states.get_subscription_count() > 0)
             for _ in range(20):
@@ -397,9 +403,7 @@ def test_future_stamp_does_not_latch_in_lockstep():
         sender = Node('future_sender', context=context)
         twist = sender.create_publisher(TwistStamped, 'cmd_vel', 10)
         states = sender.create_publisher(JointState, 'wheel_states', 10)
-        currents = []
-        sender.create_subscription(Float64MultiArray, 'wheel_current_commands',
-                                   lambda msg: currents.append(list(msg.data)), 10)
+        currents = _recorded_currents(sender)
         with executor_with(context, node, sender) as executor:
             assert spin_until(executor, lambda: twist.get_subscription_count() > 0
                               and states.get_subscription_count() > 0)
@@ -515,9 +519,7 @@ def test_feedback_that_waited_in_the_queue_is_not_fresh():
     with ros_context() as context:
         node = _controller(context)
         sender = Sender(context=context)
-        currents = []
-        sender.create_subscription(Float64MultiArray, 'wheel_current_commands',
-                                   lambda msg: currents.append(list(msg.data)), 100)
+        currents = _recorded_currents(sender)
         with executor_with(context, node, sender) as executor:
             assert spin_until(executor, lambda: sender.states.get_subscription_count() > 0
                               and sender.twist.get_subscription_count() > 0)

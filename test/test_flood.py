@@ -30,13 +30,13 @@ import bisect
 import contextlib
 import json
 import os
-import subprocess
 import sys
 import time
 from typing import Dict, List, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist
+from process_helpers import ProcessGroup
 import psutil
 import pytest
 from rclpy.node import Node
@@ -83,51 +83,6 @@ LATENCY_P25_BOUND = 0.05
 START_TIMEOUT = 30.0
 #: A report covers the second before it arrives, and a few ms of DDS delay [s].
 DIAGNOSTICS_WINDOW = 1.05
-
-
-class _Nodes:
-    """The processes of a test: output to files, checked alive, stopped at the end."""
-
-    def __init__(self, folder: str):
-        self._folder = folder
-        self.processes: Dict[str, subprocess.Popen] = {}
-        self._logs = {}
-
-    def start(self, name: str, command: List[str]) -> subprocess.Popen:
-        log = self._logs[name] = open(os.path.join(self._folder, f'{name}.log'), 'w+',
-                                      encoding='utf-8')
-        process = subprocess.Popen(command, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
-                                   stdin=subprocess.DEVNULL)
-        self.processes[name] = process
-        return process
-
-    def output(self, name: str) -> str:
-        log = self._logs[name]
-        log.flush()
-        log.seek(0)
-        return log.read()
-
-    def check(self, finite: Tuple[str, ...] = ()) -> None:
-        """Fail if a process has exited (one of ``finite`` only if it failed)."""
-        for name, process in self.processes.items():
-            code = process.poll()
-            if code is not None and not (name in finite and code == 0):
-                pytest.fail(f'{name} exited with {code}:\n{self.output(name)[-3000:]}')
-
-    def stop(self) -> Dict[str, str]:
-        for process in self.processes.values():
-            if process.poll() is None:
-                process.terminate()
-        for process in self.processes.values():
-            try:
-                process.wait(timeout=10.0)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
-        outputs = {name: self.output(name) for name in self.processes}
-        for log in self._logs.values():
-            log.close()
-        return outputs
 
 
 def _node_command(executable: str) -> List[str]:
@@ -208,7 +163,7 @@ def _rss_mib(pid: int) -> float:
 def test_cmd_vel_flood_keeps_the_control_rate(tmp_path):
     """During a cmd_vel flood the controller keeps its rate and tracks the newest command."""
     started = time.monotonic()
-    nodes = _Nodes(str(tmp_path))
+    nodes = ProcessGroup(str(tmp_path))
     try:
         nodes.start('omni_plant', _node_command('omni_plant'))
         controller = nodes.start('omni_controller', _node_command('omni_controller'))

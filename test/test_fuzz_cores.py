@@ -198,18 +198,22 @@ def test_controller_survives_any_inputs(mode, ops):
             driver.run(operation)
 
 
+def loop_step(core, plant, sample, command, time):
+    """Close the loop for one period at ``time`` [s]: check the output; return the next sample."""
+    core.set_command(command, time)
+    core.set_feedback(sample.measured_wheel_speeds, time)
+    output = core.step(time)
+    check_output(output, core)
+    plant.command(output.currents)
+    return plant.step()
+
+
 def closed_loop(core, plant, command, start, duration=1.0):
     """Run ``core`` against ``plant`` from ``start`` [s]; return the body twists."""
     sample = plant.reset()
     twists = []
     for k in range(int(round(duration / PERIOD))):
-        time = start + k * PERIOD
-        core.set_command(command, time)
-        core.set_feedback(sample.measured_wheel_speeds, time)
-        output = core.step(time)
-        check_output(output, core)
-        plant.command(output.currents)
-        sample = plant.step()
+        sample = loop_step(core, plant, sample, command, start + k * PERIOD)
         twists.append(sample.body_twist)
     return np.array(twists)
 
@@ -330,12 +334,7 @@ def test_controller_retunes_to_any_values(mode, ops, command):
                 continue
             for _ in range(value):
                 time += PERIOD
-                core.set_command(command, time)
-                core.set_feedback(sample.measured_wheel_speeds, time)
-                output = core.step(time)
-                check_output(output, core)
-                plant.command(output.currents)
-                sample = plant.step()
+                sample = loop_step(core, plant, sample, command, time)
 
 
 @settings(BASE, max_examples=60)

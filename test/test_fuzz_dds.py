@@ -40,6 +40,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
+from process_helpers import ProcessGroup
 import psutil
 import pytest
 from rclpy.node import Node
@@ -91,51 +92,6 @@ EXTREMES = (math.nan, -math.nan, math.inf, -math.inf, 1.797e308, -1.797e308, 1e3
 WRONG_LENGTHS = (0, WHEELS - 1, WHEELS + 1, 2 * WHEELS)
 LONG = 10_000
 LONG_SHARE = 0.005
-
-
-class _Nodes:
-    """The processes of a test: output to files, checked alive, stopped at the end."""
-
-    def __init__(self, folder: str):
-        self._folder = folder
-        self.processes: Dict[str, subprocess.Popen] = {}
-        self._logs = {}
-
-    def start(self, name: str, command: List[str]) -> subprocess.Popen:
-        log = self._logs[name] = open(os.path.join(self._folder, f'{name}.log'), 'w+',
-                                      encoding='utf-8')
-        process = subprocess.Popen(command, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
-                                   stdin=subprocess.DEVNULL)
-        self.processes[name] = process
-        return process
-
-    def output(self, name: str) -> str:
-        log = self._logs[name]
-        log.flush()
-        log.seek(0)
-        return log.read()
-
-    def check(self, finite: Tuple[str, ...] = ()) -> None:
-        """Fail if a process has exited (one of ``finite`` only if it failed)."""
-        for name, process in self.processes.items():
-            code = process.poll()
-            if code is not None and not (name in finite and code == 0):
-                pytest.fail(f'{name} exited with {code}:\n{self.output(name)[-4000:]}')
-
-    def stop(self) -> Dict[str, str]:
-        for process in self.processes.values():
-            if process.poll() is None:
-                process.terminate()
-        for process in self.processes.values():
-            try:
-                process.wait(timeout=10.0)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
-        outputs = {name: self.output(name) for name in self.processes}
-        for log in self._logs.values():
-            log.close()
-        return outputs
 
 
 # The fuzzer's messages: a seeded generator, one function per topic, each returning the
@@ -384,7 +340,7 @@ class _Listener(Node):
             and abs(twist[2] - GOOD[2]) < ANGULAR_TOLERANCE for twist in recent)
 
 
-def _spin_until(executor, nodes: _Nodes, condition, timeout: float, what: str,
+def _spin_until(executor, nodes: ProcessGroup, condition, timeout: float, what: str,
                 finite: Tuple[str, ...] = ()) -> float:
     """Spin until ``condition()``, checking the processes; return the time it took [s]."""
     start = time.monotonic()
@@ -404,7 +360,7 @@ def _rss(processes: Dict[str, subprocess.Popen]) -> Dict[str, int]:
 def test_malformed_and_extreme_messages(tmp_path, stamped):
     """10^4 bad messages per input topic: no node dies, outputs stay finite and bounded."""
     started = time.monotonic()
-    nodes = _Nodes(str(tmp_path))
+    nodes = ProcessGroup(str(tmp_path))
     controller_arguments = ['-p', 'controller.use_stamped_cmd_vel:=true'] if stamped else []
     try:
         nodes.start('omni_plant', [os.path.join(BIN, 'omni_plant'), '--ros-args',
