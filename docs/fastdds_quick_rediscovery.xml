@@ -6,12 +6,30 @@
   restart to tracking, median 2.2 s -> 1.6 s. Cost: more discovery traffic, and a peer that
   stalls for 2 s is dropped and rediscovered. Use it with
     export FASTRTPS_DEFAULT_PROFILES_FILE=/path/to/fastdds_quick_rediscovery.xml
-  before starting every node. See the README's "Reliability" section.
+  before starting every node. See the README's "Reliability" section. A profile file of your
+  own replaces the one the nodes ship (ssl_omni_control/fastdds_profile.xml), so this one keeps
+  its non-blocking UDP sends too.
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>ssl_omni_shm</transport_id>
+        <type>SHM</type>
+      </transport_descriptor>
+      <transport_descriptor>
+        <transport_id>ssl_omni_udp</transport_id>
+        <type>UDPv4</type>
+        <non_blocking_send>true</non_blocking_send>
+      </transport_descriptor>
+    </transport_descriptors>
     <participant profile_name="quick_rediscovery" is_default_profile="true">
       <rtps>
+        <userTransports>
+          <transport_id>ssl_omni_shm</transport_id>
+          <transport_id>ssl_omni_udp</transport_id>
+        </userTransports>
+        <useBuiltinTransports>false</useBuiltinTransports>
         <builtin>
           <discovery_config>
             <leaseDuration><sec>2</sec><nanosec>0</nanosec></leaseDuration>

@@ -8,6 +8,7 @@ way: a change that breaks a rule is rejected with the rule as the reason and the
 stays. Integers are accepted where a double is meant, from a params file and at run time.
 """
 
+import os
 import signal
 import sys
 import threading
@@ -27,6 +28,11 @@ from ssl_omni_control.params import (BOOL, check_names, ConfigError, DOUBLE, DOU
                                      STRING)
 
 EXIT_CONFIG = 2
+
+#: Where Fast DDS looks for a profile file (its older name first, as Jazzy's Fast DDS 2.14).
+DDS_PROFILE_VARIABLES = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
+#: The profile our nodes start with when none is set: UDP sends that never block (see it).
+DDS_PROFILE = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'fastdds_profile.xml')
 
 _ROS_TYPES = {
     DOUBLE: ParameterType.PARAMETER_DOUBLE,
@@ -198,6 +204,21 @@ def clipped(text: str, limit: int = MAX_REASON_LENGTH) -> str:
     return text if len(text) <= limit else text[:limit - 3] + '...'
 
 
+def choose_dds_profile(environ=os.environ) -> Optional[str]:
+    """
+    Give Fast DDS the packaged profile (non-blocking UDP sends) unless one is chosen already.
+
+    Call it before ``rclpy.init``. Nothing changes when the RMW is not Fast DDS or when the
+    user set a profile file of their own; returns the profile set, or None.
+    """
+    rmw = environ.get('RMW_IMPLEMENTATION') or 'rmw_fastrtps_cpp'
+    if not rmw.startswith('rmw_fastrtps') or any(environ.get(name)
+                                                 for name in DDS_PROFILE_VARIABLES):
+        return None
+    environ[DDS_PROFILE_VARIABLES[0]] = DDS_PROFILE
+    return DDS_PROFILE
+
+
 def run_node(node_factory: Callable[[], Node], name: str,
              args: Optional[List[str]] = None) -> int:
     """
@@ -205,8 +226,11 @@ def run_node(node_factory: Callable[[], Node], name: str,
 
     One thread spins every callback (on two cores a thread pool costs more than it gives).
     SIGINT and SIGTERM end the spin between callbacks; the context is shut down only after
-    the last callback has returned, so no callback publishes on a dead context.
+    the last callback has returned, so no callback publishes on a dead context. Fast DDS gets
+    the packaged profile first (:func:`choose_dds_profile`), so that no publish blocks the
+    loop when a link goes down.
     """
+    profile = choose_dds_profile()
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as error:  # rclpy raises its own RCLError for a bad --ros-args file
@@ -218,6 +242,9 @@ def run_node(node_factory: Callable[[], Node], name: str,
         print(f'{name}: error: {error}', file=sys.stderr)
         rclpy.try_shutdown()
         return EXIT_CONFIG
+    if profile is not None:
+        node.get_logger().info(f'Fast DDS profile {profile} (non-blocking UDP sends); set '
+                               f'{DDS_PROFILE_VARIABLES[0]} to use your own')
     stop = threading.Event()
     for number in (signal.SIGINT, signal.SIGTERM):
         signal.signal(number, lambda *_: stop.set())

@@ -39,6 +39,7 @@ from ssl_omni_control.cli_args import check_output, load_config
 from ssl_omni_control.controller_node import OmniControllerNode
 from ssl_omni_control.dynamics import OmniModel
 from ssl_omni_control.params import ConfigError, OmniParams
+from ssl_omni_control.ros_params import choose_dds_profile
 from ssl_omni_sim.lockstep import RunRecord
 from ssl_omni_sim.plant_node import OmniPlantNode
 from ssl_omni_sim.recording import McapRecorder
@@ -209,6 +210,7 @@ def run_nodes(params: OmniParams, flat: Dict[str, object], scenario: Scenario, *
     lockstep = not realtime
     recorder = McapRecorder(record, TOPICS) if record else None
     context = Context()
+    choose_dds_profile()
     rclpy.init(context=context, args=['--ros-args', '--disable-external-lib-logs'],
                domain_id=run_domain(domain_id))
     nodes = []

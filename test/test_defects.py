@@ -538,3 +538,26 @@ def test_feedback_that_waited_in_the_queue_is_not_fresh():
             after = currents[10:]
             assert len(after) > 50
             assert all(value == 0.0 for command in after for value in command)
+
+
+def test_dds_profile_is_chosen_only_where_none_is():
+    """The nodes' Fast DDS profile: non-blocking UDP sends, set only when the user set none."""
+    import xml.etree.ElementTree as ElementTree
+
+    from ssl_omni_control.ros_params import choose_dds_profile, DDS_PROFILE
+
+    namespace = {'dds': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+    root = ElementTree.parse(DDS_PROFILE).getroot()
+    udp = [descriptor for descriptor in root.iterfind('.//dds:transport_descriptor', namespace)
+           if descriptor.findtext('dds:type', namespaces=namespace) == 'UDPv4']
+    assert [d.findtext('dds:non_blocking_send', namespaces=namespace) for d in udp] == ['true']
+    assert root.findtext('.//dds:useBuiltinTransports', namespaces=namespace) == 'false'
+    environ = {}
+    assert choose_dds_profile(environ) == DDS_PROFILE
+    assert environ == {'FASTRTPS_DEFAULT_PROFILES_FILE': DDS_PROFILE}
+    for chosen in ({'FASTRTPS_DEFAULT_PROFILES_FILE': '/mine.xml'},
+                   {'FASTDDS_DEFAULT_PROFILES_FILE': '/mine.xml'},
+                   {'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'}):
+        environ = dict(chosen)
+        assert choose_dds_profile(environ) is None
+        assert environ == chosen

@@ -183,6 +183,13 @@ def _ip(*arguments, namespace=None):
     return result.stdout
 
 
+def _sysctl(namespace: str, name: str, value) -> None:
+    command = ['ip', 'netns', 'exec', namespace, 'sysctl', '-q', '-w', f'{name}={value}']
+    result = subprocess.run(command, capture_output=True, text=True, timeout=30)
+    if result.returncode != 0:
+        raise RuntimeError(f'{" ".join(command)}: {result.stderr.strip()}')
+
+
 class TwoHosts:
     """Two network namespaces joined by a veth pair; :meth:`remove` undoes everything."""
 
@@ -205,6 +212,12 @@ class TwoHosts:
             _ip('link', 'set', 'lo', 'up', namespace=namespace)
             _ip('addr', 'add', f'{address}/24', 'dev', link, namespace=namespace)
             _ip('link', 'set', link, 'up', namespace=namespace)
+            # The worst case of a link that loses carrier, made certain: Linux queues the
+            # datagrams to a peer it resolves again (unres_qlen_bytes, by default as large
+            # as a socket's send buffer, so a blocking send stalls only sometimes); a queue
+            # four times larger fills the buffer every time. The nodes' Fast DDS profile
+            # (non-blocking sends) must keep them running through it.
+            _sysctl(namespace, f'net.ipv4.neigh.{link}.unres_qlen_bytes', 4 * 212992)
         # A DDS participant takes the interfaces as they are when it starts: wait until both
         # ends have carrier, so none starts on a link that is not yet up.
         deadline = time.monotonic() + 10.0
@@ -446,8 +459,9 @@ def test_link_down_and_up(two_hosts):
     assert simulated <= effort_bound
     assert 'no wheel_states feedback' in error['message']
     assert commands_seen >= STAYS, (
-        f'zero current commanded for {commands_seen:.3f} s only; non-zero after the first '
-        f'zero: {_nonzero_after(commands, base_cut, up)[:20]}')
+        f'zero current commanded for {commands_seen:.3f} s only (a controller that stops '
+        f'publishing with the link down is blocked in a send); non-zero after the first zero: '
+        f'{_nonzero_after(commands, base_cut, up)[:20]}')
     assert effort_seen >= STAYS, (
         f'zero current applied for {effort_seen:.3f} s only; non-zero after the first zero: '
         f'{_nonzero_after(states, robot_cut, up)[:20]}')
