@@ -17,7 +17,7 @@ setup(
     ],
     install_requires=['setuptools', 'numpy', 'scipy', 'PyYAML', 'matplotlib', 'tqdm',
                       'mcap-ros2-support'],
-    package_data={'ssl_omni_control': ['fastdds_profile.xml']},
+    package_data={'ssl_omni_control.ros': ['fastdds_profile.xml']},
     zip_safe=False,
     maintainer='ssl_omni_control developers',
     maintainer_email='ssl-omni-control@example.org',
@@ -25,9 +25,9 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'ssl_omni = ssl_omni_control.cli:main',
-            'omni_controller = ssl_omni_control.controller_node:main',
-            'omni_plant = ssl_omni_sim.plant_node:main',
+            'ssl_omni = ssl_omni_sim.cli.main:main',
+            'omni_controller = ssl_omni_control.ros.controller_node:main',
+            'omni_plant = ssl_omni_sim.ros.plant_node:main',
         ],
     },
 )

@@ -4,11 +4,11 @@ import time
 from typing import List
 
 from bench.common import Figure, REPORT_CONFIG
-from ssl_omni_control.controller import OmniController
-from ssl_omni_control.params import params_from_flat, read_params_file
-from ssl_omni_sim.lockstep import run_lockstep
-from ssl_omni_sim.plant import OmniPlant
-from ssl_omni_sim.scenarios import get_scenario
+from ssl_omni_control.control.controller import OmniController
+from ssl_omni_control.model.params import params_from_flat, read_params_file
+from ssl_omni_sim.plant.omni_plant import OmniPlant
+from ssl_omni_sim.studies.lockstep import run_lockstep
+from ssl_omni_sim.studies.scenarios import get_scenario
 
 
 def _speed(params, scenario, repeats: int):

@@ -12,8 +12,8 @@ from typing import List
 
 from bench.common import calls_per_second, Figure, REPORT_CONFIG
 import numpy as np
-from ssl_omni_control.params import params_from_flat, read_params_file
-from ssl_omni_sim.plant import OmniPlant
+from ssl_omni_control.model.params import params_from_flat, read_params_file
+from ssl_omni_sim.plant.omni_plant import OmniPlant
 
 #: Forward sign pattern of the report's layout, per ampere.
 FORWARD = np.array([-1.0, -1.0, 1.0, 1.0])

@@ -16,7 +16,7 @@ import time
 from typing import List, Sequence
 
 from bench.common import Figure, REPORT_CONFIG
-from ssl_omni_control.cli import main as ssl_omni
+from ssl_omni_sim.cli.main import main as ssl_omni
 
 #: Two seconds: a forward step, a lateral one, then a spin (each axis moves).
 SCENARIO_YAML = """duration: 2.0

@@ -12,7 +12,7 @@ It does no computation, so what it achieves is what rclpy and DDS allow on this 
   ``diagnostics`` once per second with the controller's keys ``achieved_rate_hz``,
   ``period_jitter_p50_us`` and ``period_jitter_p99_us``, computed the same way.
 
-It spins exactly like the project's nodes (:func:`ssl_omni_control.ros_params.run_node`).
+It spins exactly like the project's nodes (:func:`ssl_omni_control.ros.parameters.run_node`).
 Run: ``python -m bench.echo_node [--rate HZ] --ros-args [-r __ns:=/echo]``.
 """
 
@@ -28,7 +28,7 @@ from geometry_msgs.msg import Twist
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data, QoSProfile
 from sensor_msgs.msg import JointState
-from ssl_omni_control.ros_params import run_node
+from ssl_omni_control.ros.parameters import run_node
 from std_msgs.msg import Float64MultiArray
 
 #: The command QoS of the nodes: reliable, keep the last one.

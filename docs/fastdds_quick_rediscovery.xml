@@ -7,7 +7,7 @@
   stalls for 2 s is dropped and rediscovered. Use it with
     export FASTRTPS_DEFAULT_PROFILES_FILE=/path/to/fastdds_quick_rediscovery.xml
   before starting every node. See the README's "Reliability" section. A profile file of your
-  own replaces the one the nodes ship (ssl_omni_control/fastdds_profile.xml), so this one keeps
+  own replaces the one the nodes ship (ssl_omni_control/ros/fastdds_profile.xml), so this one keeps
   its non-blocking UDP sends too.
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">

@@ -10,8 +10,8 @@ Plain functions, no pytest fixtures, so that any test module can import them::
 
 from typing import Any, Dict
 
-from ssl_omni_control.dynamics import OmniModel
-from ssl_omni_control.params import OmniParams, params_from_flat
+from ssl_omni_control.model.dynamics import OmniModel
+from ssl_omni_control.model.params import OmniParams, params_from_flat
 
 #: The default values of MODEL_NOTES.md (report layout of Table 1), SI units, angles in deg.
 _DEFAULTS: Dict[str, Any] = {

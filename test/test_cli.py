@@ -21,7 +21,7 @@ DISCRETE_KEYS = ('A_d_current', 'B_d_current', 'A_d_voltage', 'B_d_voltage')
 
 def run_cli(*arguments):
     """Run ``ssl_omni`` with ``arguments``; return the completed process."""
-    return subprocess.run([sys.executable, '-m', 'ssl_omni_control.cli', *arguments],
+    return subprocess.run([sys.executable, '-m', 'ssl_omni_sim.cli.main', *arguments],
                           capture_output=True, text=True, timeout=60, cwd=ROOT)
 
 

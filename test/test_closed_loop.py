@@ -12,10 +12,10 @@ import math
 from model_fixtures import default_flat
 import numpy as np
 import pytest
-from ssl_omni_control.params import params_from_flat
-from ssl_omni_sim.lockstep import run_lockstep
-from ssl_omni_sim.report import analyse
-from ssl_omni_sim.scenarios import get_scenario, Scenario
+from ssl_omni_control.model.params import params_from_flat
+from ssl_omni_sim.studies.lockstep import run_lockstep
+from ssl_omni_sim.studies.report import analyse
+from ssl_omni_sim.studies.scenarios import get_scenario, Scenario
 
 LAYOUTS = {'report': {}, 'asymmetric': {'robot.wheel_angles_deg': [60.0, 135.0, 225.0, 300.0]}}
 LINEAR_ACCELERATION = 4.0

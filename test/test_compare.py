@@ -1,7 +1,7 @@
 """
 ``ssl_omni compare``: the study's figures against direct runs, its claims, its outputs.
 
-The study runs in-process through ``ssl_omni_control.cli.main`` (the worker processes are
+The study runs in-process through ``ssl_omni_sim.cli.main.main`` (the worker processes are
 real) on a 1.2-second scenario written into a temporary folder.
 """
 
@@ -15,14 +15,14 @@ import sys
 from matplotlib.image import imread
 import numpy as np
 import pytest
-from ssl_omni_control.cli import main
-from ssl_omni_control.coupling import coupling_figures
-from ssl_omni_control.dynamics import OmniModel
-from ssl_omni_control.params import params_from_flat, read_params_file
-from ssl_omni_sim import compare
-from ssl_omni_sim.lockstep import run_lockstep
-from ssl_omni_sim.report import analyse
-from ssl_omni_sim.scenarios import load_scenario_file
+from ssl_omni_control.model.coupling import coupling_figures
+from ssl_omni_control.model.dynamics import OmniModel
+from ssl_omni_control.model.params import params_from_flat, read_params_file
+from ssl_omni_sim.cli.main import main
+from ssl_omni_sim.studies import compare
+from ssl_omni_sim.studies.lockstep import run_lockstep
+from ssl_omni_sim.studies.report import analyse
+from ssl_omni_sim.studies.scenarios import load_scenario_file
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
 REPORT_CONFIG = os.path.join(ROOT, 'config', 'itandroids_ss.yaml')

@@ -13,10 +13,10 @@ from numpy.testing import assert_allclose
 import pytest
 from scipy.linalg import expm
 
-from ssl_omni_control.controller import design_loop, OmniController, prepare_setup
-from ssl_omni_control.dynamics import OmniModel
-from ssl_omni_control.params import params_from_flat
-from ssl_omni_control.reference import limit_velocity, ReferenceLimits, ReferenceShaper
+from ssl_omni_control.control.controller import design_loop, OmniController, prepare_setup
+from ssl_omni_control.control.reference import limit_velocity, ReferenceLimits, ReferenceShaper
+from ssl_omni_control.model.dynamics import OmniModel
+from ssl_omni_control.model.params import params_from_flat
 
 LAYOUTS = {
     'report': {},
@@ -114,7 +114,7 @@ def test_body_consistent_lqr_is_the_range_block_of_the_full_design(layout, delay
 @pytest.mark.parametrize('layout', sorted(LAYOUTS))
 def test_body_consistent_siso_tolerates_loop_delay(layout):
     """SISO on M M⁺ omega stays stable to 3 periods of delay; on raw speeds it fails at 2."""
-    from ssl_omni_control.loop import closed_loop_poles
+    from ssl_omni_control.control.loop import closed_loop_poles
     params, model = make(**LAYOUTS[layout], **{'controller.mode': 'siso'})
     consistent = design_loop(params, model)
     projector = np.eye(model.wheel_count) - model.null_projector
@@ -140,7 +140,7 @@ def test_delay_compensation_keeps_the_loop_stable_over_a_network(feedback, margi
     Full feedback: to 4 periods against 2; on range(M) alone, without the light fighting
     mode: to 5 against 4.
     """
-    from ssl_omni_control.loop import closed_loop_poles
+    from ssl_omni_control.control.loop import closed_loop_poles
     compensated_margin, naive_margin = margin
     params, model = make(**{'controller.lqr.delay_steps': 2, 'controller.lqr.feedback': feedback})
     compensated = design_loop(params, model)
@@ -162,7 +162,7 @@ def test_lqr_on_a_starved_loop(feedback, saturated):
     wheels-fighting mode rings at the current limit while the robot stands still; on
     range(M) alone there is no such mode to ring.
     """
-    from ssl_omni_sim.plant import OmniPlant
+    from ssl_omni_sim.plant.omni_plant import OmniPlant
     params, model = make(**{'controller.lqr.feedback': feedback})
     plant, controller = OmniPlant(params), OmniController(params, model=model)
     rng = np.random.default_rng(0)

@@ -32,17 +32,17 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from ros_helpers import executor_with, ros_context, spin_until
 from sensor_msgs.msg import JointState
-from ssl_omni_control import cli
-from ssl_omni_control.controller import (ControllerSetup, max_feedback_speed, OmniController,
-                                         prepare_setup)
-from ssl_omni_control.controller_node import OmniControllerNode
-from ssl_omni_control.dynamics import OmniModel
-from ssl_omni_control.loop import LoopGains
-from ssl_omni_control.params import (ConfigError, layout_condition, MAX_LAYOUT_CONDITION,
-                                     params_from_flat)
-from ssl_omni_control.reference import limit_velocity, ReferenceLimits
-from ssl_omni_sim.plant import OmniPlant
-from ssl_omni_sim.plant_node import OmniPlantNode
+from ssl_omni_control.control.controller import (ControllerSetup, max_feedback_speed,
+                                                 OmniController, prepare_setup)
+from ssl_omni_control.control.loop import LoopGains
+from ssl_omni_control.control.reference import limit_velocity, ReferenceLimits
+from ssl_omni_control.model.dynamics import OmniModel
+from ssl_omni_control.model.params import (ConfigError, layout_condition, MAX_LAYOUT_CONDITION,
+                                           params_from_flat)
+from ssl_omni_control.ros.controller_node import OmniControllerNode
+from ssl_omni_sim.cli import main as cli
+from ssl_omni_sim.plant.omni_plant import OmniPlant
+from ssl_omni_sim.ros.plant_node import OmniPlantNode
 from std_msgs.msg import Float64MultiArray
 import yaml
 
@@ -544,7 +544,7 @@ def test_dds_profile_is_chosen_only_where_none_is():
     """The nodes' Fast DDS profile: non-blocking UDP sends, set only when the user set none."""
     import xml.etree.ElementTree as ElementTree
 
-    from ssl_omni_control.ros_params import choose_dds_profile, DDS_PROFILE
+    from ssl_omni_control.ros.parameters import choose_dds_profile, DDS_PROFILE
 
     namespace = {'dds': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
     root = ElementTree.parse(DDS_PROFILE).getroot()

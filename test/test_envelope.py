@@ -1,5 +1,5 @@
 """
-Tests of the performance envelope (ssl_omni_sim.envelope) and of ``ssl_omni envelope``.
+Tests of the performance envelope (ssl_omni_control.model.envelope) and of ``ssl_omni envelope``.
 
 Every expected value is an independent oracle: closed forms written out here from the raw
 numbers of MODEL_NOTES, a brute-force enumeration of the linear program's vertices (no
@@ -21,12 +21,12 @@ import numpy as np
 from numpy.testing import assert_allclose
 import pytest
 
-from ssl_omni_control.dynamics import OmniModel
-from ssl_omni_control.params import load_params, params_from_flat
-from ssl_omni_sim.envelope import (compute_envelope, direction_angles, FLOOR,
-                                   max_accelerations, ROTATION, STANDARD_GRAVITY,
-                                   travel_directions, wheel_loads)
-from ssl_omni_sim.plant import OmniPlant
+from ssl_omni_control.model.dynamics import OmniModel
+from ssl_omni_control.model.envelope import (compute_envelope, direction_angles, FLOOR,
+                                             max_accelerations, ROTATION, STANDARD_GRAVITY,
+                                             travel_directions, wheel_loads)
+from ssl_omni_control.model.params import load_params, params_from_flat
+from ssl_omni_sim.plant.omni_plant import OmniPlant
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
 REPORT_CONFIG = os.path.join(ROOT, 'config', 'itandroids_ss.yaml')
@@ -114,7 +114,7 @@ def angle_params(angles_deg, **overrides):
 
 def run_cli(*arguments):
     """Run ``ssl_omni`` as a user does; return the completed process."""
-    return subprocess.run([sys.executable, '-m', 'ssl_omni_control.cli', *arguments],
+    return subprocess.run([sys.executable, '-m', 'ssl_omni_sim.cli.main', *arguments],
                           capture_output=True, text=True, timeout=120, cwd=ROOT)
 
 

@@ -27,12 +27,12 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Quaternion, Twist, TwistStamped
 from hypothesis import example, given, HealthCheck, settings, strategies as st
 import msg_adapters
-from msg_adapters import (
-    array_to_float64_multi_array, array_to_twist, array_to_twist_stamped,
-    arrays_to_joint_state, float64_multi_array_to_array, joint_state_to_arrays, MessageError,
-    odometry_to_arrays, pose_twist_to_odometry, quaternion_to_yaw, seconds_to_time,
-    time_to_seconds, twist_stamped_to_array, twist_to_array, update_joint_state,
-    wheel_joint_names, yaw_to_quaternion)
+from msg_adapters import (array_to_float64_multi_array, array_to_twist, array_to_twist_stamped,
+                          arrays_to_joint_state, float64_multi_array_to_array,
+                          joint_state_to_arrays, MessageError, odometry_to_arrays,
+                          pose_twist_to_odometry, quaternion_to_yaw, seconds_to_time,
+                          time_to_seconds, twist_stamped_to_array, twist_to_array,
+                          update_joint_state, wheel_joint_names, yaw_to_quaternion)
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest

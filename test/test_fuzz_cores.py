@@ -1,8 +1,8 @@
 """
 Fuzzing of the controller core and the plant core with hypothesis.
 
-:class:`~ssl_omni_control.controller.OmniController` (``set_command``, ``set_feedback``,
-``step``, ``apply(prepare_setup(...))``) and :class:`~ssl_omni_sim.plant.OmniPlant`
+:class:`~ssl_omni_control.control.controller.OmniController` (``set_command``, ``set_feedback``,
+``step``, ``apply(prepare_setup(...))``) and :class:`~ssl_omni_sim.plant.omni_plant.OmniPlant`
 (``command``, ``step``, ``reset``, ``update_params``) are driven with sequences of good and
 extreme inputs: NaN, +-Inf, +-1.797e308, subnormals, -0.0, wrong lengths and types, stale
 inputs, finite huge vectors such as [1.797e308, 1.797e308, 0, 0] and
@@ -17,7 +17,7 @@ extreme values of every writable parameter. The properties:
 - every output current is finite and within +-motor.max_current (+1e-9), every reference and
   every plant sample finite;
 - after the bad inputs, good commands and feedback make the controller track again, in closed
-  loop with an OmniPlant for 1 s (the loop of :mod:`ssl_omni_sim.lockstep`);
+  loop with an OmniPlant for 1 s (the loop of :mod:`ssl_omni_sim.studies.lockstep`);
 - a command (a, b, 0) with huge finite a, b gives a reference in the direction atan2(b, a) at
   the velocity limit.
 """
@@ -29,11 +29,11 @@ from hypothesis import example, given, HealthCheck, settings, strategies as st
 from model_fixtures import default_flat, make_params
 import numpy as np
 import pytest
-from ssl_omni_control.controller import OmniController, prepare_setup
-from ssl_omni_control.dynamics import OmniModel
-from ssl_omni_control.params import PARAMETER_SPECS, params_from_flat
-from ssl_omni_control.reference import limit_velocity
-from ssl_omni_sim.plant import OmniPlant, PlantInputError
+from ssl_omni_control.control.controller import OmniController, prepare_setup
+from ssl_omni_control.control.reference import limit_velocity
+from ssl_omni_control.model.dynamics import OmniModel
+from ssl_omni_control.model.params import PARAMETER_SPECS, params_from_flat
+from ssl_omni_sim.plant.omni_plant import OmniPlant, PlantInputError
 
 #: Reproducible and database-free; ``max_examples`` is set per test.
 BASE = settings(deadline=None, derandomize=True, database=None,

@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from ssl_omni_control.coupling import (coupling_figures, frequency_response, mode_inertias,
-                                       relative_gain_array)
-from ssl_omni_control.dynamics import OmniModel, velocity_product_body
-from ssl_omni_control.kinematics import wheel_matrix_pinv
-from ssl_omni_control.params import load_params, params_from_flat
+from ssl_omni_control.model.coupling import (coupling_figures, frequency_response, mode_inertias,
+                                             relative_gain_array)
+from ssl_omni_control.model.dynamics import OmniModel, velocity_product_body
+from ssl_omni_control.model.kinematics import wheel_matrix_pinv
+from ssl_omni_control.model.params import load_params, params_from_flat
 
 REPORT_CONFIG = os.path.join(os.path.dirname(__file__), '..', 'config', 'itandroids_ss.yaml')
 RTOL = 1e-10

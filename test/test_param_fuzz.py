@@ -36,10 +36,10 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
-from ssl_omni_control.controller_node import OmniControllerNode
-from ssl_omni_control.params import (EFFICIENCY, ENCODER_NOISE, NON_NEGATIVE, PARAMETER_SPECS,
-                                     POSITIVE, SPECS_BY_NAME)
-from ssl_omni_sim.plant_node import OmniPlantNode
+from ssl_omni_control.model.params import (EFFICIENCY, ENCODER_NOISE, NON_NEGATIVE,
+                                           PARAMETER_SPECS, POSITIVE, SPECS_BY_NAME)
+from ssl_omni_control.ros.controller_node import OmniControllerNode
+from ssl_omni_sim.ros.plant_node import OmniPlantNode
 from std_msgs.msg import Float64MultiArray
 
 pytestmark = pytest.mark.ros

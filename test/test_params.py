@@ -5,8 +5,8 @@ import os
 
 import pytest
 
-from ssl_omni_control.params import (ConfigError, load_params, PARAMETER_SPECS,
-                                     params_from_flat, read_params_file)
+from ssl_omni_control.model.params import (ConfigError, load_params, PARAMETER_SPECS,
+                                           params_from_flat, read_params_file)
 
 CONFIG_DIR = os.path.join(os.path.dirname(__file__), '..', 'config')
 REPORT_CONFIG = os.path.join(CONFIG_DIR, 'itandroids_ss.yaml')

@@ -1,7 +1,7 @@
 """
-Tests of the simulated plant (ssl_omni_sim.plant) against independent oracles.
+Tests of the simulated plant (ssl_omni_sim.plant.omni_plant) against independent oracles.
 
-Every oracle is built here from the raw parameters, not from ssl_omni_control.dynamics: the
+Every oracle is built here from the raw parameters, not from ssl_omni_control.model.dynamics: the
 closed form of eq. (26) with scipy.linalg.expm, the supply-limited steady state of eq. (25), a
 tightly solved ODE of the driver law (with the energy integrals), the body-space Newton-Euler
 equations of MODEL_NOTES E3, and the circle of a constant twist.
@@ -17,9 +17,9 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
-from ssl_omni_control.dynamics import OmniModel
-from ssl_omni_control.params import params_from_flat, read_params_file
-from ssl_omni_sim.plant import OmniPlant, PlantInputError
+from ssl_omni_control.model.dynamics import OmniModel
+from ssl_omni_control.model.params import params_from_flat, read_params_file
+from ssl_omni_sim.plant.omni_plant import OmniPlant, PlantInputError
 
 CONFIG = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'config',
                       'itandroids_ss.yaml')

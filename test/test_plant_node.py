@@ -12,7 +12,7 @@ from rclpy.qos import qos_profile_sensor_data, QoSProfile
 from ros_helpers import executor_with, ros_context, spin_until
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from ssl_omni_sim.plant_node import OmniPlantNode
+from ssl_omni_sim.ros.plant_node import OmniPlantNode
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 

@@ -10,11 +10,11 @@ from mcap_ros2.reader import read_ros2_messages
 from model_fixtures import default_flat
 import numpy as np
 import pytest
-from ssl_omni_control.params import params_from_flat
-from ssl_omni_sim.lockstep import run_lockstep
-from ssl_omni_sim.report import analyse
-from ssl_omni_sim.run import run_domain
-from ssl_omni_sim.scenarios import load_scenario_file
+from ssl_omni_control.model.params import params_from_flat
+from ssl_omni_sim.ros.run import run_domain
+from ssl_omni_sim.studies.lockstep import run_lockstep
+from ssl_omni_sim.studies.report import analyse
+from ssl_omni_sim.studies.scenarios import load_scenario_file
 
 pytestmark = pytest.mark.ros
 
@@ -29,7 +29,7 @@ segments:
 
 
 def _run(*arguments):
-    return subprocess.run([sys.executable, '-m', 'ssl_omni_control.cli', 'run', *arguments],
+    return subprocess.run([sys.executable, '-m', 'ssl_omni_sim.cli.main', 'run', *arguments],
                           capture_output=True, text=True, timeout=120, cwd=ROOT)
 
 

@@ -3,21 +3,21 @@ Scenario validation: start times, durations and runs too short for one control p
 
 A malformed scenario is refused when it is built or loaded, with one line naming the field;
 ``ssl_omni sweep`` and ``ssl_omni compare`` refuse a scenario without a control step, and
-:func:`~ssl_omni_sim.report.analyse` refuses an empty record with a ValueError.
+:func:`~ssl_omni_sim.studies.report.analyse` refuses an empty record with a ValueError.
 """
 
 import math
 import os
 
 import pytest
-from ssl_omni_control.cli import main
-from ssl_omni_control.params import params_from_flat, read_params_file
+from ssl_omni_control.model.params import params_from_flat, read_params_file
+from ssl_omni_sim.cli.main import main
 # Imported before any test patches sweep.evaluate: compare binds it when first imported.
-from ssl_omni_sim import compare, sweep  # noqa: F401
-from ssl_omni_sim.lockstep import run_lockstep
-from ssl_omni_sim.report import analyse
-from ssl_omni_sim.scenarios import (load_scenario_file, require_control_steps, Scenario,
-                                    ScenarioError)
+from ssl_omni_sim.studies import compare, sweep  # noqa: F401
+from ssl_omni_sim.studies.lockstep import run_lockstep
+from ssl_omni_sim.studies.report import analyse
+from ssl_omni_sim.studies.scenarios import (load_scenario_file, require_control_steps,
+                                            Scenario, ScenarioError)
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
 REPORT_CONFIG = os.path.join(ROOT, 'config', 'itandroids_ss.yaml')

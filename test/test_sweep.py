@@ -1,7 +1,7 @@
 """
 ``ssl_omni sweep``: the CSV against direct runs, --jobs independence, and every bad input.
 
-The sweeps run in-process through ``ssl_omni_control.cli.main`` (the worker processes are
+The sweeps run in-process through ``ssl_omni_sim.cli.main.main`` (the worker processes are
 real) on a 0.7-second scenario written into a temporary folder.
 """
 
@@ -15,13 +15,13 @@ import time
 from matplotlib.image import imread
 import numpy as np
 import pytest
-from ssl_omni_control.cli import main
-from ssl_omni_control.params import params_from_flat, read_params_file
-from ssl_omni_sim import sweep
-from ssl_omni_sim.envelope import compute_envelope
-from ssl_omni_sim.lockstep import run_lockstep
-from ssl_omni_sim.report import analyse
-from ssl_omni_sim.scenarios import load_scenario_file
+from ssl_omni_control.model.envelope import compute_envelope
+from ssl_omni_control.model.params import params_from_flat, read_params_file
+from ssl_omni_sim.cli.main import main
+from ssl_omni_sim.studies import sweep
+from ssl_omni_sim.studies.lockstep import run_lockstep
+from ssl_omni_sim.studies.report import analyse
+from ssl_omni_sim.studies.scenarios import load_scenario_file
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
 REPORT_CONFIG = os.path.join(ROOT, 'config', 'itandroids_ss.yaml')

@@ -1,8 +1,9 @@
 """
 The ``omni_controller`` node: cmd_vel and wheel_states in, wheel current commands out.
 
-A thin shell over :class:`~ssl_omni_control.controller.OmniController`: it converts messages,
-keeps the time, publishes and reports. Topics (relative names, so they follow a namespace):
+A thin shell over :class:`~ssl_omni_control.control.controller.OmniController`: it converts
+messages, keeps the time, publishes and reports. Topics (relative names, so they follow a
+namespace):
 
 - subscribes ``cmd_vel`` (geometry_msgs/Twist, or TwistStamped with
   ``controller.use_stamped_cmd_vel``) and ``wheel_states`` (sensor_msgs/JointState, names
@@ -33,10 +34,10 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from ssl_omni_control.controller import OmniController, prepare_setup
-from ssl_omni_control.dynamics import OmniModel
-from ssl_omni_control.params import OmniParams
-from ssl_omni_control.ros_params import clipped, NodeParameters, run_node
+from ssl_omni_control.control.controller import OmniController, prepare_setup
+from ssl_omni_control.model.dynamics import OmniModel
+from ssl_omni_control.model.params import OmniParams
+from ssl_omni_control.ros.parameters import clipped, NodeParameters, run_node
 from std_msgs.msg import Float64MultiArray
 
 #: Every command is read and the newest valid one stands: a queue of one would let a bad or

@@ -3,11 +3,11 @@
 
 Each variant is the configuration file with one value of every ``--param`` (several
 ``--param`` make the grid of all their combinations, the first one slowest). Every variant is
-validated by :func:`~ssl_omni_control.params.params_from_flat` before any run starts. Its
-figures are the envelope of :mod:`ssl_omni_sim.envelope` (acceleration from rest in 24
+validated by :func:`~ssl_omni_control.model.params.params_from_flat` before any run starts. Its
+figures are the envelope of :mod:`ssl_omni_control.model.envelope` (acceleration from rest in 24
 directions, motors alone and with the floor limit at ``--mu``; top speeds) and the tracking
-report of :mod:`ssl_omni_sim.report` for one run of the scenario by
-:func:`~ssl_omni_sim.lockstep.run_lockstep`: the controller and plant of the file, as the
+report of :mod:`ssl_omni_sim.studies.report` for one run of the scenario by
+:func:`~ssl_omni_sim.studies.lockstep.run_lockstep`: the controller and plant of the file, as the
 nodes run them.
 
 Runs are spread over worker processes, chunks of variants at a time. The workers fork from a
@@ -31,21 +31,22 @@ import time
 from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
-from ssl_omni_control.cli_args import check_output, finite_positive, integer_at_least
-from ssl_omni_control.params import (ConfigError, DOUBLE, INTEGER, OmniParams, params_from_flat,
-                                     read_params_file, SPECS_BY_NAME)
-from ssl_omni_sim.envelope import compute_envelope
-from ssl_omni_sim.lockstep import run_lockstep
-from ssl_omni_sim.report import analyse, RunReport
-from ssl_omni_sim.scenarios import get_scenario, require_control_steps, Scenario, ScenarioError
+from ssl_omni_control.model.envelope import compute_envelope
+from ssl_omni_control.model.params import (ConfigError, DOUBLE, INTEGER, OmniParams,
+                                           params_from_flat, read_params_file, SPECS_BY_NAME)
+from ssl_omni_sim.cli.args import check_output, finite_positive, integer_at_least
+from ssl_omni_sim.studies.lockstep import run_lockstep
+from ssl_omni_sim.studies.report import analyse, RunReport
+from ssl_omni_sim.studies.scenarios import (get_scenario, require_control_steps, Scenario,
+                                            ScenarioError)
 
 #: This module's name: what the fork server of the workers imports.
-WORKER_MODULE = 'ssl_omni_sim.sweep'
+WORKER_MODULE = 'ssl_omni_sim.studies.sweep'
 #: Top-level modules of ROS 2 that a worker process must never have imported.
 ROS_MODULES = ('rclpy', 'rcl_interfaces', 'rosidl_runtime_py', 'rosidl_parser', 'rpyutils',
                'builtin_interfaces', 'std_msgs', 'geometry_msgs', 'sensor_msgs', 'nav_msgs',
-               'msg_adapters', 'ssl_omni_control.controller_node', 'ssl_omni_control.ros_params',
-               'ssl_omni_sim.plant_node')
+               'msg_adapters', 'ssl_omni_control.ros.controller_node',
+               'ssl_omni_control.ros.parameters', 'ssl_omni_sim.ros.plant_node')
 #: Environment variables that set the thread count of the BLAS libraries numpy may use.
 BLAS_THREAD_VARIABLES = ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS')
 #: Largest number of variants one worker takes at a time.
@@ -480,9 +481,10 @@ def evaluate(base: Mapping[str, Any], scenarios: Mapping[str, Scenario],
     """
     Run every task in worker processes; return the outcomes in the order of ``tasks``.
 
-    Each task is ``(overrides, scenario key)``: :func:`~ssl_omni_sim.lockstep.run_lockstep`
-    and :func:`~ssl_omni_sim.report.analyse` of that scenario on ``base`` with the overrides
-    (and, with ``mu``, the envelope). ``progress(count)`` is called as chunks finish.
+    Each task is ``(overrides, scenario key)``:
+    :func:`~ssl_omni_sim.studies.lockstep.run_lockstep` and
+    :func:`~ssl_omni_sim.studies.report.analyse` of that scenario on ``base`` with the
+    overrides (and, with ``mu``, the envelope). ``progress(count)`` is called as chunks finish.
     """
     if not tasks:
         return []

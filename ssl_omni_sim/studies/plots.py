@@ -194,7 +194,7 @@ def plot_run(record, scenario, path: str, *, title: str = '') -> None:
     Panels: reference against actual for v, v_n and omega; the wheel currents with the limit;
     the XY path in ``odom`` against the path the commanded twist would give.
     """
-    from ssl_omni_sim.report import commanded_path_points
+    from ssl_omni_sim.studies.report import commanded_path_points
     figure = Figure(figsize=(12.0, 8.0), layout='constrained')
     grid = figure.add_gridspec(3, 2, width_ratios=(1.6, 1.0))
     labels = (('v', 'm/s'), ('v_n', 'm/s'), ('omega', 'rad/s'))

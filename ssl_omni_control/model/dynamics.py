@@ -12,9 +12,9 @@ from typing import Optional, Tuple
 import numpy as np
 from scipy.linalg import expm
 
-from ssl_omni_control.kinematics import (body_twist, null_space_projector, wheel_matrix,
-                                         wheel_matrix_pinv, wheel_speeds)
-from ssl_omni_control.params import MotorParams, OmniParams, WheelParams
+from ssl_omni_control.model.kinematics import (body_twist, null_space_projector, wheel_matrix,
+                                               wheel_matrix_pinv, wheel_speeds)
+from ssl_omni_control.model.params import MotorParams, OmniParams, WheelParams
 
 
 def body_inertia_matrix(mass: float, inertia: float,

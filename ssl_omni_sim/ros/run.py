@@ -8,8 +8,8 @@ its last state, and the controller answers with the cmd_vel stamped at that stat
 a run is as fast as the round trip allows and the same configuration gives the same report to
 the last digit. ``--realtime`` runs the nodes on their timers, paced to the wall clock.
 
-The report is :func:`ssl_omni_sim.report.analyse` of the topics, the same as for a headless
-run of :func:`ssl_omni_sim.lockstep.run_lockstep`.
+The report is :func:`ssl_omni_sim.studies.report.analyse` of the topics, the same as for a headless
+run of :func:`ssl_omni_sim.studies.lockstep.run_lockstep`.
 """
 
 import argparse
@@ -21,8 +21,7 @@ from typing import Dict, List, Optional
 
 from geometry_msgs.msg import TwistStamped
 from msg_adapters import (array_to_twist_stamped, float64_multi_array_to_array,
-                          joint_state_to_arrays, MessageError, odometry_to_arrays,
-                          seconds_to_time,
+                          joint_state_to_arrays, MessageError, odometry_to_arrays, seconds_to_time,
                           twist_stamped_to_array, wheel_joint_names)
 from nav_msgs.msg import Odometry
 import numpy as np
@@ -35,17 +34,17 @@ from rclpy.qos import qos_profile_sensor_data, QoSProfile
 from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from ssl_omni_control.cli_args import check_output, load_config
-from ssl_omni_control.controller_node import OmniControllerNode
-from ssl_omni_control.dynamics import OmniModel
-from ssl_omni_control.params import ConfigError, OmniParams
-from ssl_omni_control.ros_params import choose_dds_profile
-from ssl_omni_sim.lockstep import RunRecord
-from ssl_omni_sim.plant_node import OmniPlantNode
-from ssl_omni_sim.recording import McapRecorder
-from ssl_omni_sim.report import analyse, format_report
-from ssl_omni_sim.scenarios import (get_scenario, require_control_steps, Scenario,
-                                    ScenarioError)
+from ssl_omni_control.model.dynamics import OmniModel
+from ssl_omni_control.model.params import ConfigError, OmniParams
+from ssl_omni_control.ros.controller_node import OmniControllerNode
+from ssl_omni_control.ros.parameters import choose_dds_profile
+from ssl_omni_sim.cli.args import check_output, load_config
+from ssl_omni_sim.ros.plant_node import OmniPlantNode
+from ssl_omni_sim.ros.recording import McapRecorder
+from ssl_omni_sim.studies.lockstep import RunRecord
+from ssl_omni_sim.studies.report import analyse, format_report
+from ssl_omni_sim.studies.scenarios import (get_scenario, require_control_steps, Scenario,
+                                            ScenarioError)
 from std_msgs.msg import Float64MultiArray
 
 #: Every topic of a run, with its type: what ``--record`` writes.
@@ -347,7 +346,7 @@ def _command_run(arguments: argparse.Namespace) -> int:
               f'domain {domain}: {elapsed:.1f} s wall for '
               f'{scenario.duration:g} s simulated)')
     if arguments.plot:
-        from ssl_omni_sim.plots import plot_run
+        from ssl_omni_sim.studies.plots import plot_run
         plot_run(record, scenario, arguments.plot, title=f'{arguments.config}: {scenario.name}, '
                  f'{record.mode}')
         print(f'  plot: {arguments.plot}', file=sys.stderr)

@@ -57,9 +57,9 @@ from typing import Any, Dict, Optional, Sequence, Tuple, Union
 import numpy as np
 from scipy.sparse import coo_matrix
 
-from ssl_omni_control.cli_args import finite_positive, writable_png
-from ssl_omni_control.dynamics import OmniModel
-from ssl_omni_control.params import load_params, MotorParams, OmniParams
+from ssl_omni_control.model.dynamics import OmniModel
+from ssl_omni_control.model.params import load_params, MotorParams, OmniParams
+from ssl_omni_sim.cli.args import finite_positive, writable_png
 
 #: Standard gravity g [m/s²].
 STANDARD_GRAVITY = 9.80665
@@ -535,7 +535,7 @@ def envelope_json(envelope: Envelope, params: OmniParams, config: str) -> Dict[s
 def write_envelope_plot(envelope: Envelope, params: OmniParams, config: str, path: str) -> None:
     """Write the polar plot of ``envelope`` to ``path`` (PNG)."""
     # Imported here: matplotlib is slow to import and only this command needs it.
-    from ssl_omni_sim.plots import plot_envelope
+    from ssl_omni_sim.studies.plots import plot_envelope
 
     robot, controller = params.robot, params.controller
     notes = [f'rotation: {envelope.max_angular_acceleration:.0f} rad/s^2 (motors)'

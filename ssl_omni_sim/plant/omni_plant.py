@@ -72,9 +72,9 @@ from typing import Dict, List, NamedTuple, Optional, Sequence, Tuple
 import numpy as np
 from scipy.linalg import expm
 
-from ssl_omni_control.dynamics import back_emf_damping, OmniModel, velocity_product_body
-from ssl_omni_control.params import OmniParams, PARAMETER_SPECS
-from ssl_omni_sim import se2
+from ssl_omni_control.model import se2
+from ssl_omni_control.model.dynamics import back_emf_damping, OmniModel, velocity_product_body
+from ssl_omni_control.model.params import OmniParams, PARAMETER_SPECS
 
 #: Default longest sub-step of the rigid-body integrator [s].
 DEFAULT_MAX_SUBSTEP = 1e-3

@@ -6,10 +6,11 @@ and the tests. Each control step:
 
 1. picks the target twist: the last command, or zero once it is older than
    ``controller.cmd_vel_timeout`` (the reference then decelerates at the limits);
-2. shapes it into a reference (:mod:`ssl_omni_control.reference`) and maps it through M;
-3. adds to the feedback law of :mod:`ssl_omni_control.loop` the feedforward currents eq. (21)
-   needs for the reference's speed and acceleration, j_ff = (H_j ω'_ref + C_j ω_ref) / k_j,
-   which lie in range(M) like the reference itself (MODEL_NOTES P2);
+2. shapes it into a reference (:mod:`ssl_omni_control.control.reference`) and maps it through M;
+3. adds to the feedback law of :mod:`ssl_omni_control.control.loop` the feedforward currents
+   eq. (21) needs for the reference's speed and acceleration,
+   j_ff = (H_j ω'_ref + C_j ω_ref) / k_j, which lie in range(M) like the reference itself
+   (MODEL_NOTES P2);
 4. limits the currents to ±motor.max_current by scaling the whole vector (the direction of
    the commanded acceleration is kept) and, while limited, stops integrating (anti-windup).
 
@@ -34,17 +35,17 @@ from typing import NamedTuple, Optional, Tuple
 
 import numpy as np
 
-from ssl_omni_control.dynamics import OmniModel
-from ssl_omni_control.loop import LoopGains
-from ssl_omni_control.lqr import design_lqr
-from ssl_omni_control.params import OmniParams
-from ssl_omni_control.reference import (ReferenceLimits, ReferenceShaper, wheel_reference,
-                                        WheelReference)
-from ssl_omni_control.siso import design_siso
+from ssl_omni_control.control.loop import LoopGains
+from ssl_omni_control.control.lqr import design_lqr
+from ssl_omni_control.control.reference import (ReferenceLimits, ReferenceShaper, wheel_reference,
+                                                WheelReference)
+from ssl_omni_control.control.siso import design_siso
+from ssl_omni_control.model.dynamics import OmniModel
+from ssl_omni_control.model.params import OmniParams
 
 
 #: A measured wheel speed beyond this many times the no-load speed at the supply voltage
-#: (:meth:`~ssl_omni_control.dynamics.OmniModel.free_speed_limit`) is no measurement.
+#: (:meth:`~ssl_omni_control.model.dynamics.OmniModel.free_speed_limit`) is no measurement.
 FEEDBACK_SPEED_FACTOR = 4.0
 #: The time [s] of the largest speed error the integrators may hold when a design's output is
 #: checked for finiteness (:func:`prepare_setup`).

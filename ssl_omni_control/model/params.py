@@ -483,7 +483,7 @@ def _controller_params(values: Mapping[str, Any], wheel_count: int) -> Controlle
 
 def _robot_params(values: Mapping[str, Any]) -> RobotParams:
     # Imported here: kinematics is pure numpy, but params must stay importable on its own.
-    from ssl_omni_control.kinematics import wheel_matrix
+    from ssl_omni_control.model.kinematics import wheel_matrix
 
     angles = [math.radians(a) for a in values['robot.wheel_angles_deg']]
     count = len(angles)

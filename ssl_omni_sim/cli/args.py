@@ -11,7 +11,8 @@ import os
 import tempfile
 from typing import Any, Dict, Mapping, Optional, Tuple
 
-from ssl_omni_control.params import ConfigError, OmniParams, params_from_flat, read_params_file
+from ssl_omni_control.model.params import (ConfigError, OmniParams, params_from_flat,
+                                           read_params_file)
 
 
 def finite_positive(text: str) -> float:

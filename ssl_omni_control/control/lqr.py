@@ -3,7 +3,7 @@ Discrete LQR with integral action on the coupled wheel model (21) (report §6, M
 
 The design model is the exact ZOH discretization of eq. (26) at the control rate, augmented
 with one integrator of the speed error per wheel and the loop delay of ``delay_steps``
-control periods (see :mod:`ssl_omni_control.loop`)::
+control periods (see :mod:`ssl_omni_control.control.loop`)::
 
     x = [omega - omega_ref; z; u_{k-1}; ...; u_{k-d}],   x_{k+1} = A_aug x_k + B_aug u_k
     u = -K x,   J = Σ xᵀ Q x + uᵀ R u,   Q = diag(q_speed I, q_integral I, 0),   R = r_current I
@@ -20,9 +20,9 @@ K comes from the discrete algebraic Riccati equation (scipy's ``solve_discrete_a
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from ssl_omni_control.dynamics import OmniModel
-from ssl_omni_control.loop import augment, LoopGains, poles_as_json
-from ssl_omni_control.params import LqrParams
+from ssl_omni_control.control.loop import augment, LoopGains, poles_as_json
+from ssl_omni_control.model.dynamics import OmniModel
+from ssl_omni_control.model.params import LqrParams
 
 
 def lqr_weights(count: int, lqr: LqrParams):

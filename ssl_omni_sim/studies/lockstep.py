@@ -3,19 +3,20 @@ Controller and plant stepped in lockstep without ROS: the same classes the nodes
 
 Each control period: the scenario's cmd_vel (re-sent at ``command_rate_hz``, as a teleop or
 planner does) and the plant's last measured wheel speeds go into
-:class:`~ssl_omni_control.controller.OmniController`; its currents go into
-:class:`~ssl_omni_sim.plant.OmniPlant`, which advances ``plant.rate_hz / controller.rate_hz``
-steps. Nothing is random but the plant's seeded encoder noise, so a run is deterministic.
+:class:`~ssl_omni_control.control.controller.OmniController`; its currents go into
+:class:`~ssl_omni_sim.plant.omni_plant.OmniPlant`, which advances
+``plant.rate_hz / controller.rate_hz`` steps. Nothing is random but the plant's seeded
+encoder noise, so a run is deterministic.
 """
 
 from dataclasses import dataclass
 from typing import List, Optional
 
 import numpy as np
-from ssl_omni_control.controller import OmniController
-from ssl_omni_control.params import OmniParams
-from ssl_omni_sim.plant import OmniPlant
-from ssl_omni_sim.scenarios import Scenario
+from ssl_omni_control.control.controller import OmniController
+from ssl_omni_control.model.params import OmniParams
+from ssl_omni_sim.plant.omni_plant import OmniPlant
+from ssl_omni_sim.studies.scenarios import Scenario
 
 #: How often the scenario's command is re-sent [Hz] (cmd_vel of a typical SSL stack).
 DEFAULT_COMMAND_RATE_HZ = 100.0

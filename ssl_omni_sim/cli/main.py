@@ -12,7 +12,6 @@ Every invalid input ends with exit code 2 and one line on stderr, before any wor
 """
 
 import argparse
-import importlib
 import json
 import math
 import sys
@@ -20,18 +19,20 @@ from typing import Dict, Optional, Sequence
 
 import numpy as np
 
-from ssl_omni_control.cli_args import finite_positive, load_config
-from ssl_omni_control.controller import design_loop
-from ssl_omni_control.coupling import coupling_figures
-from ssl_omni_control.dynamics import OmniModel
-from ssl_omni_control.params import ConfigError, load_params
+from ssl_omni_control.control.controller import design_loop
+from ssl_omni_control.model import envelope
+from ssl_omni_control.model.coupling import coupling_figures
+from ssl_omni_control.model.dynamics import OmniModel
+from ssl_omni_control.model.params import ConfigError, load_params
+from ssl_omni_sim.cli.args import finite_positive, load_config
+from ssl_omni_sim.ros import run
+from ssl_omni_sim.studies import compare, sweep
 
 EXIT_USAGE = 2
 
 #: Modules that add a subcommand of their own: each has ``add_parser(commands)``, which
-#: registers its parser with ``set_defaults(handler=...)``. Imported only when used.
-TOOL_MODULES = ('ssl_omni_sim.run', 'ssl_omni_sim.envelope', 'ssl_omni_sim.compare',
-                'ssl_omni_sim.sweep')
+#: registers its parser with ``set_defaults(handler=...)``.
+TOOL_MODULES = (run, envelope, compare, sweep)
 
 #: (JSON key, description, unit) of every matrix ``ssl_omni model`` prints, in order.
 MODEL_QUANTITIES = (
@@ -221,8 +222,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help='design to print (default: controller.mode of the file)')
     gains.add_argument('--json', action='store_true', help='print one JSON object')
     gains.set_defaults(handler=_command_gains)
-    for name in TOOL_MODULES:
-        importlib.import_module(name).add_parser(commands)
+    for module in TOOL_MODULES:
+        module.add_parser(commands)
     return parser
 
 

@@ -1,7 +1,7 @@
 """
 The tracking report of a closed-loop run: the figures an SSL engineer reads first.
 
-From a :class:`~ssl_omni_sim.lockstep.RunRecord`: RMS and peak body-velocity error per axis
+From a :class:`~ssl_omni_sim.studies.lockstep.RunRecord`: RMS and peak body-velocity error per axis
 against the limited reference; rise (10-90 %) and settling (2 % band) time of each step of the
 command; peak and RMS current per wheel; copper-loss energy; the fraction of time any wheel
 saturated; the null-space speed (MODEL_NOTES P2); and the final pose error against the path
@@ -13,9 +13,9 @@ import math
 from typing import List, Tuple
 
 import numpy as np
-from ssl_omni_sim import se2
-from ssl_omni_sim.lockstep import RunRecord
-from ssl_omni_sim.scenarios import Scenario
+from ssl_omni_control.model import se2
+from ssl_omni_sim.studies.lockstep import RunRecord
+from ssl_omni_sim.studies.scenarios import Scenario
 
 AXES = ('v', 'v_n', 'omega')
 UNITS = ('m/s', 'm/s', 'rad/s')

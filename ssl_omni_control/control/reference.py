@@ -21,8 +21,8 @@ import math
 from typing import NamedTuple, Sequence, Tuple
 
 import numpy as np
-from ssl_omni_control.dynamics import OmniModel
-from ssl_omni_control.params import OmniParams
+from ssl_omni_control.model.dynamics import OmniModel
+from ssl_omni_control.model.params import OmniParams
 
 Twist = Tuple[float, float, float]
 

@@ -21,7 +21,7 @@ from typing import Dict, List
 import numpy as np
 from scipy.linalg import eigh
 
-from ssl_omni_control.dynamics import OmniModel
+from ssl_omni_control.model.dynamics import OmniModel
 
 #: Below this largest deviation of a mode inertia from the SISO design, coupling is weak.
 WEAK_MODE_DEVIATION = 0.1

@@ -1,7 +1,7 @@
 """
 The ``omni_plant`` node: the simulated robot of eq. (25) behind a motor driver.
 
-A thin shell over :class:`~ssl_omni_sim.plant.OmniPlant`. It steps the plant at a fixed
+A thin shell over :class:`~ssl_omni_sim.plant.omni_plant.OmniPlant`. It steps the plant at a fixed
 ``1 / plant.rate_hz`` of simulated time, paced to ``plant.real_time_factor`` times the wall
 clock (0: as fast as it can), and publishes that time on ``/clock``; every message carries it.
 
@@ -31,9 +31,9 @@ from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data, QoSProfile
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
-from ssl_omni_control.params import OmniParams
-from ssl_omni_control.ros_params import clipped, NodeParameters, run_node
-from ssl_omni_sim.plant import OmniPlant, PlantInputError
+from ssl_omni_control.model.params import OmniParams
+from ssl_omni_control.ros.parameters import clipped, NodeParameters, run_node
+from ssl_omni_sim.plant.omni_plant import OmniPlant, PlantInputError
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
@@ -110,7 +110,7 @@ class OmniPlantNode(Node):
 
     @property
     def last_sample(self):
-        """Return the last published :class:`~ssl_omni_sim.plant.PlantSample`."""
+        """Return the last published :class:`~ssl_omni_sim.plant.omni_plant.PlantSample`."""
         return self._last_sample
 
     @property

@@ -21,7 +21,7 @@ from typing import Dict, Tuple
 
 import numpy as np
 
-from ssl_omni_control.dynamics import OmniModel
+from ssl_omni_control.model.dynamics import OmniModel
 
 
 @dataclass(frozen=True)

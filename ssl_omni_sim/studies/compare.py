@@ -17,17 +17,18 @@ controller models), and both with the feedforward off (the feedback loop alone: 
 comparison of the loop designs, which decides the recommendation) and on (what is deployed;
 the feedforward is the same for all three). ``--feedforward on|off`` runs one of them only,
 ``--plant-model seed`` the controllers' own model. The runs are those of
-:func:`~ssl_omni_sim.lockstep.run_lockstep`, whose loop closes within one control period (as
-on the robot's own board), so the LQR is designed for ``controller.lqr.delay_steps`` 0 (the
-default of 2 is for a loop over DDS; ``--lqr-delay-steps`` sets it).
+:func:`~ssl_omni_sim.studies.lockstep.run_lockstep`, whose loop closes within one control
+period (as on the robot's own board), so the LQR is designed for
+``controller.lqr.delay_steps`` 0 (the default of 2 is for a loop over DDS;
+``--lqr-delay-steps`` sets it).
 
-The figures of each run are those of :func:`ssl_omni_sim.report.analyse` (see
-:data:`ssl_omni_sim.sweep.CLOSED_LOOP_COLUMNS`); over the scenario set they are aggregated as
-the RMS over all samples (duration-weighted). The recommendation compares the aggregate
-``|[v, v_n, l*omega]|`` error of inertia-corrected SISO and LQR: a gap under
+The figures of each run are those of :func:`ssl_omni_sim.studies.report.analyse` (see
+:data:`ssl_omni_sim.studies.sweep.CLOSED_LOOP_COLUMNS`); over the scenario set they are
+aggregated as the RMS over all samples (duration-weighted). The recommendation compares the
+aggregate ``|[v, v_n, l*omega]|`` error of inertia-corrected SISO and LQR: a gap under
 :data:`GAP_THRESHOLD` means corrected SISO is enough. With ``--vary NAME=LO:HI`` the study is
 repeated over the range to show how the gap follows the coupling figures of
-:mod:`ssl_omni_control.coupling`.
+:mod:`ssl_omni_control.model.coupling`.
 """
 
 import argparse
@@ -40,14 +41,14 @@ import textwrap
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
-from ssl_omni_control.cli_args import integer_at_least
-from ssl_omni_control.coupling import coupling_figures, CouplingFigures
-from ssl_omni_control.dynamics import OmniModel
-from ssl_omni_control.params import SPECS_BY_NAME
-from ssl_omni_sim.scenarios import get_scenario, Scenario
-from ssl_omni_sim.sweep import (check_output, CLOSED_LOOP_COLUMNS, DEFAULT_POINTS, describe,
-                                evaluate, Outcome, ParamRange, positive_int, range_argument,
-                                read_config, validate, variant_params)
+from ssl_omni_control.model.coupling import coupling_figures, CouplingFigures
+from ssl_omni_control.model.dynamics import OmniModel
+from ssl_omni_control.model.params import SPECS_BY_NAME
+from ssl_omni_sim.cli.args import integer_at_least
+from ssl_omni_sim.studies.scenarios import get_scenario, Scenario
+from ssl_omni_sim.studies.sweep import (check_output, CLOSED_LOOP_COLUMNS, DEFAULT_POINTS,
+                                        describe, evaluate, Outcome, ParamRange, positive_int,
+                                        range_argument, read_config, validate, variant_params)
 
 #: Below this relative gap between corrected SISO and LQR, corrected SISO is enough.
 GAP_THRESHOLD = 0.10

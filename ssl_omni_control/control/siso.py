@@ -21,9 +21,9 @@ from typing import Tuple
 
 import numpy as np
 
-from ssl_omni_control.dynamics import OmniModel
-from ssl_omni_control.loop import closed_loop_poles, LoopGains, poles_as_json
-from ssl_omni_control.params import SisoParams
+from ssl_omni_control.control.loop import closed_loop_poles, LoopGains, poles_as_json
+from ssl_omni_control.model.dynamics import OmniModel
+from ssl_omni_control.model.params import SisoParams
 
 
 def siso_design_inertia(model: OmniModel, inertia: str) -> np.ndarray:

@@ -1,9 +1,9 @@
 """
-ROS 2 parameters from the one schema of :mod:`ssl_omni_control.params`, for the nodes.
+ROS 2 parameters from the one schema of :mod:`ssl_omni_control.model.params`, for the nodes.
 
 :class:`NodeParameters` declares every parameter of the schema on a node, typed and described
 (read-only for structure such as the wheel layout), validates them all at once through
-:func:`~ssl_omni_control.params.params_from_flat`, and validates every later change the same
+:func:`~ssl_omni_control.model.params.params_from_flat`, and validates every later change the same
 way: a change that breaks a rule is rejected with the rule as the reason and the old value
 stays. Integers are accepted where a double is meant, from a params file and at run time.
 """
@@ -22,10 +22,10 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
-from ssl_omni_control.params import (BOOL, check_names, ConfigError, DOUBLE, DOUBLE_ARRAY,
-                                     EFFICIENCY, ENCODER_NOISE, INTEGER, NON_NEGATIVE, OmniParams,
-                                     PARAMETER_SPECS, params_from_flat, ParamSpec, POSITIVE,
-                                     STRING)
+from ssl_omni_control.model.params import (BOOL, check_names, ConfigError, DOUBLE, DOUBLE_ARRAY,
+                                           EFFICIENCY, ENCODER_NOISE, INTEGER, NON_NEGATIVE,
+                                           OmniParams, PARAMETER_SPECS, params_from_flat,
+                                           ParamSpec, POSITIVE, STRING)
 
 EXIT_CONFIG = 2
 
