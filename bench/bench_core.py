@@ -6,7 +6,7 @@ from bench.common import calls_per_second, Figure, REPORT_CONFIG
 import numpy as np
 from ssl_omni_control.control.controller import design_loop, OmniController, prepare_setup
 from ssl_omni_control.model.dynamics import OmniModel
-from ssl_omni_control.model.params import load_params
+from ssl_omni_sim.studies.config import load_params
 
 
 def run(quick: bool = False) -> List[Figure]:

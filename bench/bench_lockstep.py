@@ -5,8 +5,9 @@ from typing import List
 
 from bench.common import Figure, REPORT_CONFIG
 from ssl_omni_control.control.controller import OmniController
-from ssl_omni_control.model.params import params_from_flat, read_params_file
+from ssl_omni_control.model.schema import read_params_file
 from ssl_omni_sim.plant.omni_plant import OmniPlant
+from ssl_omni_sim.studies.config import params_from_flat
 from ssl_omni_sim.studies.lockstep import run_lockstep
 from ssl_omni_sim.studies.scenarios import get_scenario
 

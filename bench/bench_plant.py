@@ -12,8 +12,9 @@ from typing import List
 
 from bench.common import calls_per_second, Figure, REPORT_CONFIG
 import numpy as np
-from ssl_omni_control.model.params import params_from_flat, read_params_file
+from ssl_omni_control.model.schema import read_params_file
 from ssl_omni_sim.plant.omni_plant import OmniPlant
+from ssl_omni_sim.studies.config import params_from_flat
 
 #: Forward sign pattern of the report's layout, per ampere.
 FORWARD = np.array([-1.0, -1.0, 1.0, 1.0])

@@ -50,7 +50,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
-from ssl_omni_control.model.params import load_params
+from ssl_omni_sim.studies.config import load_params
 from std_msgs.msg import Float64MultiArray
 
 BIN = os.path.dirname(sys.executable)

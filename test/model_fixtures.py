@@ -11,7 +11,8 @@ Plain functions, no pytest fixtures, so that any test module can import them::
 from typing import Any, Dict
 
 from ssl_omni_control.model.dynamics import OmniModel
-from ssl_omni_control.model.params import OmniParams, params_from_flat
+from ssl_omni_control.model.schema import OmniParams
+from ssl_omni_sim.studies.config import params_from_flat
 
 #: The default values of MODEL_NOTES.md (report layout of Table 1), SI units, angles in deg.
 _DEFAULTS: Dict[str, Any] = {

@@ -12,7 +12,7 @@ import math
 from model_fixtures import default_flat
 import numpy as np
 import pytest
-from ssl_omni_control.model.params import params_from_flat
+from ssl_omni_sim.studies.config import params_from_flat
 from ssl_omni_sim.studies.lockstep import run_lockstep
 from ssl_omni_sim.studies.report import analyse
 from ssl_omni_sim.studies.scenarios import get_scenario, Scenario

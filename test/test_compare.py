@@ -17,9 +17,10 @@ import numpy as np
 import pytest
 from ssl_omni_control.model.coupling import coupling_figures
 from ssl_omni_control.model.dynamics import OmniModel
-from ssl_omni_control.model.params import params_from_flat, read_params_file
+from ssl_omni_control.model.schema import read_params_file
 from ssl_omni_sim.cli.main import main
 from ssl_omni_sim.studies import compare
+from ssl_omni_sim.studies.config import params_from_flat
 from ssl_omni_sim.studies.lockstep import run_lockstep
 from ssl_omni_sim.studies.report import analyse
 from ssl_omni_sim.studies.scenarios import load_scenario_file

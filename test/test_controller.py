@@ -16,7 +16,7 @@ from scipy.linalg import expm
 from ssl_omni_control.control.controller import design_loop, OmniController, prepare_setup
 from ssl_omni_control.control.reference import limit_velocity, ReferenceLimits, ReferenceShaper
 from ssl_omni_control.model.dynamics import OmniModel
-from ssl_omni_control.model.params import params_from_flat
+from ssl_omni_sim.studies.config import params_from_flat
 
 LAYOUTS = {
     'report': {},

@@ -13,7 +13,7 @@ from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
 from ros_helpers import executor_with, ros_context, spin_until
 from sensor_msgs.msg import JointState
-from ssl_omni_control.model.params import ConfigError
+from ssl_omni_control.model.schema import ConfigError
 from ssl_omni_control.ros.controller_node import OmniControllerNode
 from std_msgs.msg import Float64MultiArray
 

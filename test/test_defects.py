@@ -37,12 +37,13 @@ from ssl_omni_control.control.controller import (ControllerSetup, max_feedback_s
 from ssl_omni_control.control.loop import LoopGains
 from ssl_omni_control.control.reference import limit_velocity, ReferenceLimits
 from ssl_omni_control.model.dynamics import OmniModel
-from ssl_omni_control.model.params import (ConfigError, layout_condition, MAX_LAYOUT_CONDITION,
-                                           params_from_flat)
+from ssl_omni_control.model.params import layout_condition, MAX_LAYOUT_CONDITION
+from ssl_omni_control.model.schema import ConfigError
 from ssl_omni_control.ros.controller_node import OmniControllerNode
 from ssl_omni_sim.cli import main as cli
 from ssl_omni_sim.plant.omni_plant import OmniPlant
 from ssl_omni_sim.ros.plant_node import OmniPlantNode
+from ssl_omni_sim.studies.config import params_from_flat
 from std_msgs.msg import Float64MultiArray
 import yaml
 

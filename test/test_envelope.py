@@ -25,8 +25,8 @@ from ssl_omni_control.model.dynamics import OmniModel
 from ssl_omni_control.model.envelope import (compute_envelope, direction_angles, FLOOR,
                                              max_accelerations, ROTATION, STANDARD_GRAVITY,
                                              travel_directions, wheel_loads)
-from ssl_omni_control.model.params import load_params, params_from_flat
 from ssl_omni_sim.plant.omni_plant import OmniPlant
+from ssl_omni_sim.studies.config import load_params, params_from_flat
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
 REPORT_CONFIG = os.path.join(ROOT, 'config', 'itandroids_ss.yaml')

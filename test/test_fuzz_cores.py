@@ -32,8 +32,9 @@ import pytest
 from ssl_omni_control.control.controller import OmniController, prepare_setup
 from ssl_omni_control.control.reference import limit_velocity
 from ssl_omni_control.model.dynamics import OmniModel
-from ssl_omni_control.model.params import PARAMETER_SPECS, params_from_flat
 from ssl_omni_sim.plant.omni_plant import OmniPlant, PlantInputError
+from ssl_omni_sim.plant.schema import PLANT_SCHEMA
+from ssl_omni_sim.studies.config import params_from_flat, STUDY_SCHEMA
 
 #: Reproducible and database-free; ``max_examples`` is set per test.
 BASE = settings(deadline=None, derandomize=True, database=None,
@@ -58,7 +59,7 @@ any_floats = st.one_of(st.sampled_from(SPECIAL_FLOATS), st.floats(), st.floats(-
 PARAMS = {mode: make_params(**{'controller.mode': mode}) for mode in ('lqr', 'siso')}
 MODEL = OmniModel(PARAMS['lqr'])
 LINEAR_LIMIT = PARAMS['lqr'].controller.max_linear_velocity
-WRITABLE = {spec.name: spec for spec in PARAMETER_SPECS if not spec.read_only}
+WRITABLE = {name: STUDY_SCHEMA.by_name[name] for name in STUDY_SCHEMA.runtime}
 #: Two controllers per mode, built once (a design costs milliseconds): see :func:`controller`.
 _CONTROLLERS = {mode: [OmniController(params, model=MODEL) for _ in range(2)]
                 for mode, params in PARAMS.items()}
@@ -531,8 +532,7 @@ def test_plant_reset_to_any_state(field, data):
     check_sample(plant.step(), plant, books=plausible)
 
 
-PLANT_WRITABLE = ('motor.max_current', 'motor.supply_voltage', 'plant.encoder_noise_std',
-                  'plant.command_timeout')
+PLANT_WRITABLE = PLANT_SCHEMA.runtime
 
 
 @settings(BASE, max_examples=40)

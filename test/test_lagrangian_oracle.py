@@ -20,7 +20,7 @@ from model_fixtures import layout_flat
 import numpy as np
 import pytest
 from ssl_omni_control.model.dynamics import body_inertia_matrix, OmniModel, velocity_product_body
-from ssl_omni_control.model.params import params_from_flat
+from ssl_omni_sim.studies.config import params_from_flat
 import sympy as sp
 
 RTOL = 1e-9

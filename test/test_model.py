@@ -19,7 +19,7 @@ from ssl_omni_control.model.coupling import (coupling_figures, frequency_respons
                                              relative_gain_array)
 from ssl_omni_control.model.dynamics import OmniModel, velocity_product_body
 from ssl_omni_control.model.kinematics import wheel_matrix_pinv
-from ssl_omni_control.model.params import load_params, params_from_flat
+from ssl_omni_sim.studies.config import load_params, params_from_flat
 
 REPORT_CONFIG = os.path.join(os.path.dirname(__file__), '..', 'config', 'itandroids_ss.yaml')
 RTOL = 1e-10

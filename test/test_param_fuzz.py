@@ -4,9 +4,10 @@ Parameter fuzzing through the nodes' real SetParameters services, in-process.
 An ``OmniControllerNode`` (LQR, SISO, and SISO with hand-set gains) and an ``OmniPlantNode``
 run in a private context each (in a namespace of their own), with a client node in the same
 context that calls ``<node>/set_parameters`` (rcl_interfaces/srv/SetParameters) and spins
-until the future completes. Every writable parameter of ``PARAMETER_SPECS`` (all are declared
-on both nodes) is set to NaN, +-Inf, 1e308, 1.797e308, subnormals, -1, 0, wrong types (a
-string for a double, a double for a string, a list for a scalar, an unset value), values out
+until the future completes. Every run-time parameter of each node's schema
+(``CONTROLLER_SCHEMA``, ``PLANT_SCHEMA``: each node declares only its own sections and the
+robot's) is set to NaN, +-Inf, 1e308, 1.797e308, subnormals, -1, 0, wrong types (a string for
+a double, a double for a string, a list for a scalar, an unset value), values out
 of range and values that make a design fail, and to a valid retune. Properties, per call:
 
 - it is answered within :data:`ANSWER_TIMEOUT` seconds and the node survives (no exception
@@ -36,10 +37,12 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
-from ssl_omni_control.model.params import (EFFICIENCY, ENCODER_NOISE, NON_NEGATIVE,
-                                           PARAMETER_SPECS, POSITIVE, SPECS_BY_NAME)
+from ssl_omni_control.control.schema import CONTROLLER_SCHEMA
+from ssl_omni_control.model.schema import EFFICIENCY, NON_NEGATIVE, POSITIVE
 from ssl_omni_control.ros.controller_node import OmniControllerNode
+from ssl_omni_sim.plant.schema import ENCODER_NOISE, PLANT_SCHEMA
 from ssl_omni_sim.ros.plant_node import OmniPlantNode
+from ssl_omni_sim.studies.config import STUDY_SCHEMA
 from std_msgs.msg import Float64MultiArray
 
 pytestmark = pytest.mark.ros
@@ -56,8 +59,15 @@ HUGE = 1.797e308
 N = 4
 SLACK = 1e-9
 
-WRITABLE = [spec.name for spec in PARAMETER_SPECS if not spec.read_only]
-READ_ONLY = [spec.name for spec in PARAMETER_SPECS if spec.read_only]
+SPECS_BY_NAME = STUDY_SCHEMA.by_name
+#: Each rig's node and the schema it declares.
+SCHEMAS = {'lqr': CONTROLLER_SCHEMA, 'siso': CONTROLLER_SCHEMA, 'siso_hand': CONTROLLER_SCHEMA,
+           'plant': PLANT_SCHEMA}
+CONTROLLER_WRITABLE = list(CONTROLLER_SCHEMA.runtime)
+PLANT_WRITABLE = list(PLANT_SCHEMA.runtime)
+WRITABLE = sorted(set(CONTROLLER_WRITABLE) | set(PLANT_WRITABLE))
+READ_ONLY = [spec.name for spec in CONTROLLER_SCHEMA.specs
+             if spec.name not in CONTROLLER_SCHEMA.runtime]
 
 #: A valid retune of each writable double parameter (accepted by every rig).
 GOOD = {
@@ -125,22 +135,8 @@ def gain_cases(name, hand_set):
     ]
 
 
-def cases_for(name, hand_set=False, brief=False):
-    """
-    Return ``[(value, expectation)]`` for the writable parameter ``name``.
-
-    ``brief``: a shorter list (one value of each class), for a node that only validates the
-    parameter (the plant and the controller's parameters).
-    """
-    cases = _cases(name, hand_set)
-    if brief:
-        kept = {repr(v) for v in (NAN, -1.0, HUGE, 'abc', 'pid', 1.0, [1.0], 21, unset())}
-        accepted = [case for case in cases if case[1] == ACCEPT][:1]
-        cases = [case for case in cases if repr(case[0]) in kept] + accepted
-    return cases
-
-
-def _cases(name, hand_set):
+def cases_for(name, hand_set=False):
+    """Return ``[(value, expectation)]`` for the writable parameter ``name``."""
     spec = SPECS_BY_NAME[name]
     if spec.kind == 'double':
         return double_cases(name)
@@ -439,15 +435,14 @@ def effective(name, value):
     return value
 
 
-def set_and_check(get_rig, kind, name, value, expectation, light=False):
+def set_and_check(get_rig, kind, name, value, expectation):
     """
     Set ``name`` to ``value`` on the rig ``kind`` and check every property; return problems.
 
     The value before is read in-process, the value after through GetParameters. After an
     call the node must work (:meth:`Rig.check_working`); after a refusal the core's
     parameters must be the old ones; an accepted value is set back (that must be accepted
-    too). ``light``: after a refusal only check that the node steps on (for a parameter
-    the node validates but does not use).
+    too).
     """
     rig = get_rig(kind)
     label = f'{name} = {value!r}'
@@ -473,10 +468,7 @@ def set_and_check(get_rig, kind, name, value, expectation, light=False):
             expected = as_declared(name, parameter_value(value))
             if rig.get(name) != expected:
                 problems.append(f'{label}: accepted, but it reads back {rig.get(name)}')
-        if light and not result.successful:
-            working = '' if rig.settle() else 'the node stopped stepping'
-        else:
-            working = rig.check_working()
+        working = rig.check_working()
         if working:
             problems.append(f'{label} ({"accepted" if result.successful else "refused"}): '
                             f'{working}')
@@ -510,20 +502,20 @@ def _field(plain_value):
     return {field: value}
 
 
-SISO_PARAMETERS = [name for name in WRITABLE if name.startswith('controller.siso.')
+SISO_PARAMETERS = [name for name in CONTROLLER_WRITABLE if name.startswith('controller.siso.')
                    and not name.endswith(('kp', 'ki'))]
-CASES = ([('lqr', name) for name in WRITABLE] + [('siso', name) for name in SISO_PARAMETERS]
+CASES = ([('lqr', name) for name in CONTROLLER_WRITABLE]
+         + [('siso', name) for name in SISO_PARAMETERS]
          + [('siso_hand', name) for name in ('controller.siso.kp', 'controller.siso.ki')]
-         + [('plant', name) for name in WRITABLE])
+         + [('plant', name) for name in PLANT_WRITABLE])
 
 
 @pytest.mark.parametrize('kind,name', CASES, ids=[f'{k}:{n}' for k, n in CASES])
 def test_every_value_is_answered_and_the_node_keeps_working(rigs, kind, name):
     """Every fuzzed value of a writable parameter, through SetParameters: see the module."""
     problems = []
-    brief = kind == 'plant' and name.startswith('controller.')
-    for value, expectation in cases_for(name, hand_set=kind == 'siso_hand', brief=brief):
-        problems += set_and_check(rigs, kind, name, value, expectation, light=brief)
+    for value, expectation in cases_for(name, hand_set=kind == 'siso_hand'):
+        problems += set_and_check(rigs, kind, name, value, expectation)
     assert not problems, '\n'.join(problems)
 
 
@@ -531,13 +523,22 @@ def test_every_value_is_answered_and_the_node_keeps_working(rigs, kind, name):
 def test_every_declared_parameter_reads_back(rigs, kind):
     """The GetParameters service gives a value for every parameter of the schema asked."""
     rig = rigs(kind, fresh=True)
-    names = [spec.name for spec in PARAMETER_SPECS]
+    names = [spec.name for spec in SCHEMAS[kind].specs]
     response = rig.call(rig.peer.get_client, GetParameters.Request(names=names))
     assert response is not None, 'GetParameters not answered'
     if len(response.values) != len(names):
         unread = [name for name in names if rig.get(name) == UNINITIALIZED]
         pytest.fail(f'{len(names)} names asked, {len(response.values)} values given; no '
                     f'value for {unread}')
+
+
+@pytest.mark.parametrize('kind', ['lqr', 'plant'])
+def test_each_node_declares_its_own_sections_only(rigs, kind):
+    """The controller has no plant.* parameter and the plant no controller.* (issue 9)."""
+    rig = rigs(kind)
+    declared = set(rig.node.get_parameters_by_prefix(''))
+    assert declared - {'use_sim_time', 'start_type_description_service'} == set(
+        SCHEMAS[kind].by_name)
 
 
 def test_read_only_and_unknown_parameters_are_refused(rigs):
@@ -616,7 +617,7 @@ def pool_values(name):
 @st.composite
 def parameter_sequences(draw):
     """Draw 1-4 (name, value) sets of writable parameters."""
-    names = draw(st.lists(st.sampled_from(WRITABLE), min_size=1, max_size=4))
+    names = draw(st.lists(st.sampled_from(CONTROLLER_WRITABLE), min_size=1, max_size=4))
     return [(name, draw(pool_values(name))) for name in names]
 
 

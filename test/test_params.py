@@ -5,8 +5,9 @@ import os
 
 import pytest
 
-from ssl_omni_control.model.params import (ConfigError, load_params, PARAMETER_SPECS,
-                                           params_from_flat, read_params_file)
+
+from ssl_omni_control.model.schema import ConfigError, read_params_file
+from ssl_omni_sim.studies.config import load_params, params_from_flat, STUDY_SCHEMA
 
 CONFIG_DIR = os.path.join(os.path.dirname(__file__), '..', 'config')
 REPORT_CONFIG = os.path.join(CONFIG_DIR, 'itandroids_ss.yaml')
@@ -66,7 +67,7 @@ def test_betas_default_to_zero(flat):
     assert params_from_flat(flat).robot.wheel_betas == (0.0,) * 4
 
 
-@pytest.mark.parametrize('name', [spec.name for spec in PARAMETER_SPECS if spec.required])
+@pytest.mark.parametrize('name', [spec.name for spec in STUDY_SCHEMA.specs if spec.required])
 def test_missing_required(flat, name):
     """Each required parameter, when missing, is named."""
     error = _error(flat, **{name.replace('.', '__'): None})

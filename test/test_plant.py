@@ -18,8 +18,9 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
 from ssl_omni_control.model.dynamics import OmniModel
-from ssl_omni_control.model.params import params_from_flat, read_params_file
+from ssl_omni_control.model.schema import read_params_file
 from ssl_omni_sim.plant.omni_plant import OmniPlant, PlantInputError
+from ssl_omni_sim.studies.config import params_from_flat
 
 CONFIG = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'config',
                       'itandroids_ss.yaml')

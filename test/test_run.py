@@ -10,8 +10,8 @@ from mcap_ros2.reader import read_ros2_messages
 from model_fixtures import default_flat
 import numpy as np
 import pytest
-from ssl_omni_control.model.params import params_from_flat
 from ssl_omni_sim.ros.run import run_domain
+from ssl_omni_sim.studies.config import params_from_flat
 from ssl_omni_sim.studies.lockstep import run_lockstep
 from ssl_omni_sim.studies.report import analyse
 from ssl_omni_sim.studies.scenarios import load_scenario_file

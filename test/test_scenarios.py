@@ -10,10 +10,11 @@ import math
 import os
 
 import pytest
-from ssl_omni_control.model.params import params_from_flat, read_params_file
+from ssl_omni_control.model.schema import read_params_file
 from ssl_omni_sim.cli.main import main
 # Imported before any test patches sweep.evaluate: compare binds it when first imported.
 from ssl_omni_sim.studies import compare, sweep  # noqa: F401
+from ssl_omni_sim.studies.config import params_from_flat
 from ssl_omni_sim.studies.lockstep import run_lockstep
 from ssl_omni_sim.studies.report import analyse
 from ssl_omni_sim.studies.scenarios import (load_scenario_file, require_control_steps,

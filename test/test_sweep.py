@@ -16,9 +16,10 @@ from matplotlib.image import imread
 import numpy as np
 import pytest
 from ssl_omni_control.model.envelope import compute_envelope
-from ssl_omni_control.model.params import params_from_flat, read_params_file
+from ssl_omni_control.model.schema import read_params_file
 from ssl_omni_sim.cli.main import main
 from ssl_omni_sim.studies import sweep
+from ssl_omni_sim.studies.config import params_from_flat
 from ssl_omni_sim.studies.lockstep import run_lockstep
 from ssl_omni_sim.studies.report import analyse
 from ssl_omni_sim.studies.scenarios import load_scenario_file

@@ -41,7 +41,7 @@ from ssl_omni_control.control.reference import (ReferenceLimits, ReferenceShaper
                                                 WheelReference)
 from ssl_omni_control.control.siso import design_siso
 from ssl_omni_control.model.dynamics import OmniModel
-from ssl_omni_control.model.params import OmniParams
+from ssl_omni_control.model.schema import OmniParams
 
 
 #: A measured wheel speed beyond this many times the no-load speed at the supply voltage
@@ -110,7 +110,7 @@ def prepare_setup(params: OmniParams, model: OmniModel) -> ControllerSetup:
         raise ValueError('the wheel layout and the robot values are read-only at run time')
     limits = ReferenceLimits.from_params(params, model)
     other = MODES[1 - MODES.index(params.controller.mode)]
-    other_params = replace(params, controller=replace(params.controller, mode=other))
+    other_params = params.replace(controller=replace(params.controller, mode=other))
     setup = ControllerSetup(params=params, limits=limits, gains=design_loop(params, model))
     check_law_bounded(setup, model)
     check_law_bounded(ControllerSetup(params=other_params, limits=limits,

@@ -21,8 +21,8 @@ import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from ssl_omni_control.control.loop import augment, LoopGains, poles_as_json
+from ssl_omni_control.control.schema import LqrParams
 from ssl_omni_control.model.dynamics import OmniModel
-from ssl_omni_control.model.params import LqrParams
 
 
 def lqr_weights(count: int, lqr: LqrParams):

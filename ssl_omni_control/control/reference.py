@@ -22,7 +22,7 @@ from typing import NamedTuple, Sequence, Tuple
 
 import numpy as np
 from ssl_omni_control.model.dynamics import OmniModel
-from ssl_omni_control.model.params import OmniParams
+from ssl_omni_control.model.schema import OmniParams
 
 Twist = Tuple[float, float, float]
 

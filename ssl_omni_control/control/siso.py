@@ -22,8 +22,8 @@ from typing import Tuple
 import numpy as np
 
 from ssl_omni_control.control.loop import closed_loop_poles, LoopGains, poles_as_json
+from ssl_omni_control.control.schema import SisoParams
 from ssl_omni_control.model.dynamics import OmniModel
-from ssl_omni_control.model.params import SisoParams
 
 
 def siso_design_inertia(model: OmniModel, inertia: str) -> np.ndarray:

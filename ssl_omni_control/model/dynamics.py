@@ -14,7 +14,8 @@ from scipy.linalg import expm
 
 from ssl_omni_control.model.kinematics import (body_twist, null_space_projector, wheel_matrix,
                                                wheel_matrix_pinv, wheel_speeds)
-from ssl_omni_control.model.params import MotorParams, OmniParams, WheelParams
+from ssl_omni_control.model.params import MotorParams, WheelParams
+from ssl_omni_control.model.schema import OmniParams
 
 
 def body_inertia_matrix(mass: float, inertia: float,

@@ -58,8 +58,10 @@ import numpy as np
 from scipy.sparse import coo_matrix
 
 from ssl_omni_control.model.dynamics import OmniModel
-from ssl_omni_control.model.params import load_params, MotorParams, OmniParams
+from ssl_omni_control.model.params import MotorParams
+from ssl_omni_control.model.schema import OmniParams
 from ssl_omni_sim.cli.args import finite_positive, writable_png
+from ssl_omni_sim.studies.config import load_params
 
 #: Standard gravity g [m/s²].
 STANDARD_GRAVITY = 9.80665

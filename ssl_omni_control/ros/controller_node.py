@@ -35,8 +35,9 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from ssl_omni_control.control.controller import OmniController, prepare_setup
+from ssl_omni_control.control.schema import CONTROLLER_SCHEMA
 from ssl_omni_control.model.dynamics import OmniModel
-from ssl_omni_control.model.params import OmniParams
+from ssl_omni_control.model.schema import OmniParams
 from ssl_omni_control.ros.parameters import clipped, NodeParameters, run_node
 from std_msgs.msg import Float64MultiArray
 
@@ -63,7 +64,7 @@ class OmniControllerNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('omni_controller', **kwargs)
-        self._config = NodeParameters(self, on_change=self._prepare_retune)
+        self._config = NodeParameters(self, CONTROLLER_SCHEMA, on_change=self._prepare_retune)
         params = self._config.params
         self._model = OmniModel(params)
         self._controller = OmniController(params, model=self._model)

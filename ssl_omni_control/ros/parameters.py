@@ -1,18 +1,19 @@
 """
-ROS 2 parameters from the one schema of :mod:`ssl_omni_control.model.params`, for the nodes.
+The ROS edge of a configuration schema: parameters declared on a node, and the node's main.
 
-:class:`NodeParameters` declares every parameter of the schema on a node, typed and described
-(read-only for structure such as the wheel layout), validates them all at once through
-:func:`~ssl_omni_control.model.params.params_from_flat`, and validates every later change the same
-way: a change that breaks a rule is rejected with the rule as the reason and the old value
-stays. Integers are accepted where a double is meant, from a params file and at run time.
+:class:`NodeParameters` declares every parameter of a node's
+:class:`~ssl_omni_control.model.schema.Schema` (its own sections and the robot's), typed and
+described, read-only unless the schema names it a run-time parameter; validates them all at
+once through :meth:`Schema.build`, and every later change the same way: a change that breaks a
+rule is rejected with the rule as the reason and the old value stays. Integers are accepted
+where a double is meant, from a params file and at run time. :func:`run_node` is the nodes'
+``main``.
 """
 
 import os
 import signal
 import sys
-import threading
-from typing import Any, Callable, Dict, Iterable, List, Optional
+from typing import Any, Callable, Dict, List, Optional
 
 from rcl_interfaces.msg import (FloatingPointRange, ParameterDescriptor, ParameterType,
                                 SetParametersResult)
@@ -21,11 +22,9 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
-
-from ssl_omni_control.model.params import (BOOL, check_names, ConfigError, DOUBLE, DOUBLE_ARRAY,
-                                           EFFICIENCY, ENCODER_NOISE, INTEGER, NON_NEGATIVE,
-                                           OmniParams, PARAMETER_SPECS, params_from_flat,
-                                           ParamSpec, POSITIVE, STRING)
+from rclpy.task import Future
+from ssl_omni_control.model.schema import (BOOL, ConfigError, DOUBLE, DOUBLE_ARRAY, INTEGER,
+                                           OmniParams, ParamSpec, Schema, STRING)
 
 EXIT_CONFIG = 2
 
@@ -50,17 +49,7 @@ _PARAMETER_TYPES = {
 }
 
 
-#: The closed ranges ROS can show for the schema's rules (the rules themselves may be open at
-#: an end, as > 0: the validator enforces them exactly, the range is what tools display).
-_RANGES = {
-    POSITIVE: (0.0, float('inf')),
-    NON_NEGATIVE: (0.0, float('inf')),
-    EFFICIENCY: (0.0, 1.0),
-    ENCODER_NOISE: (0.0, 1000.0),
-}
-
-
-def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
+def _descriptor(spec: ParamSpec, read_only: bool) -> ParameterDescriptor:
     unit = f' [{spec.unit}]' if spec.unit else ''
     constraints = spec.rule.text if spec.kind in (DOUBLE, DOUBLE_ARRAY, INTEGER) else ''
     if spec.choices:
@@ -68,9 +57,9 @@ def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
     descriptor = ParameterDescriptor(name=spec.name, type=_ROS_TYPES[spec.kind],
                                      description=spec.description + unit,
                                      additional_constraints=constraints,
-                                     read_only=spec.read_only)
-    if spec.kind == DOUBLE and spec.rule in _RANGES:
-        low, high = _RANGES[spec.rule]
+                                     read_only=read_only)
+    if spec.kind == DOUBLE and spec.rule.display_range is not None:
+        low, high = spec.rule.display_range
         descriptor.floating_point_range = [FloatingPointRange(from_value=low, to_value=high)]
     return descriptor
 
@@ -95,14 +84,24 @@ def _plain(value: Any) -> Any:
     return list(value)
 
 
+def _given_names(node: Node) -> List[str]:
+    """Return the names of the parameter overrides the node was started with."""
+    # rclpy (Jazzy) has no public accessor for them; the names are only read here, to report
+    # a misspelt parameter of one of our sections, and nothing of rclpy's is written.
+    return list(getattr(node, '_parameter_overrides', {}))
+
+
 class NodeParameters:
     """
-    The schema's parameters on one node: declared, validated, and kept valid at run time.
+    A schema's parameters on one node: declared, validated, and kept valid at run time.
 
     Parameters
     ----------
     node : rclpy.node.Node
         The node to declare on.
+    schema : Schema
+        The sections the node uses (only those are declared); its ``runtime`` names are the
+        parameters that may change while the node runs, the others are read-only.
     on_change : callable, optional
         Called with the new :class:`OmniParams` before a run-time change is accepted; raising
         ``ValueError`` rejects the change with the exception's text as the reason. It runs in
@@ -111,78 +110,47 @@ class NodeParameters:
     Raises
     ------
     ConfigError
-        At construction, for the first invalid or unknown parameter.
+        At construction, for the first invalid parameter, or an unknown one in a section of
+        the schema (a typo).
 
     """
 
-    def __init__(self, node: Node, *,
-                 on_change: Optional[Callable[[OmniParams], None]] = None,
-                 specs: Iterable[ParamSpec] = PARAMETER_SPECS):
+    def __init__(self, node: Node, schema: Schema, *,
+                 on_change: Optional[Callable[[OmniParams], None]] = None):
         self._node = node
-        self._specs = {spec.name: spec for spec in specs}
+        self._schema = schema
         self._on_change = on_change
-        self._coerce_overrides()
-        # Validate what the file and the command line give before declaring anything, so a
-        # bad value is reported by our rule, in one line, not by a declaration exception.
-        overrides = getattr(node, '_parameter_overrides', {})
-        params_from_flat({name: _plain(parameter.value) for name, parameter in overrides.items()
-                          if name in self._specs})
-        self._flat: Dict[str, Any] = {}
-        for spec in self._specs.values():
-            if spec.required:  # always given (checked above): declared by type
-                declared = node.declare_parameter(spec.name, _PARAMETER_TYPES[spec.kind],
-                                                  _descriptor(spec))
-            elif spec.default == []:
-                declared = self._declare_empty_array(spec)
-            else:
-                declared = node.declare_parameter(spec.name, spec.default, _descriptor(spec))
-            self._flat[spec.name] = _plain(declared.value)
-        self.params = params_from_flat(self._flat)
+        schema.check_names(_given_names(node))
+        # Declared dynamically typed first, so rclpy takes what the file or the command line
+        # gives as it is; our rules then judge it (one line naming the rule, not a
+        # declaration exception) before the parameter gets its type and description.
+        given = {}
+        for spec in schema.specs:
+            declared = node.declare_parameter(spec.name, None,
+                                              ParameterDescriptor(dynamic_typing=True))
+            given[spec.name] = _plain(declared.value)
+        self.params = schema.build(given)
+        self._flat: Dict[str, Any] = schema.resolve(given)
+        runtime = set(schema.runtime)
+        for spec in schema.specs:
+            typed = Parameter(spec.name, _PARAMETER_TYPES[spec.kind], self._flat[spec.name])
+            node.set_descriptor(spec.name, _descriptor(spec, spec.name not in runtime),
+                                alternative_value=typed.get_parameter_value())
         node.add_pre_set_parameters_callback(self._coerce_changes)
         node.add_on_set_parameters_callback(self._validate_changes)
 
-    def _declare_empty_array(self, spec: ParamSpec) -> Parameter:
-        """
-        Declare a double array whose default is empty, with that value.
-
-        rclpy infers no type from an empty list (it takes it for a byte array), and a
-        parameter declared by type alone stays uninitialised, which makes GetParameters (and
-        ``ros2 param dump``) answer nothing for a whole request that names it. So it is
-        declared writable, set to the empty double array unless the file gave it, and only
-        then made read-only where the schema says so.
-        """
-        node = self._node
-        descriptor = _descriptor(spec)
-        writable = ParameterDescriptor()
-        writable.name, writable.type = descriptor.name, descriptor.type
-        declared = node.declare_parameter(spec.name, _PARAMETER_TYPES[spec.kind], writable)
-        if declared.value is None:
-            node.set_parameters([Parameter(spec.name, _PARAMETER_TYPES[spec.kind], [])])
-        node.set_descriptor(spec.name, descriptor)
-        return node.get_parameter(spec.name)
-
-    def _coerce_overrides(self) -> None:
-        # rclpy compares the type of a params-file value with the declared type before any
-        # callback runs, so `mass: 2` would be refused as an integer. The overrides are only
-        # reachable through this attribute; convert ours in place before declaring.
-        overrides = getattr(self._node, '_parameter_overrides', {})
-        check_names({name: parameter.value for name, parameter in overrides.items()},
-                    self._specs)
-        for name, parameter in overrides.items():
-            if name in self._specs:
-                overrides[name] = _as_declared_type(self._specs[name], parameter)
-
     def _coerce_changes(self, parameters: List[Parameter]) -> List[Parameter]:
-        return [_as_declared_type(self._specs[p.name], p) if p.name in self._specs else p
+        specs = self._schema.by_name
+        return [_as_declared_type(specs[p.name], p) if p.name in specs else p
                 for p in parameters]
 
     def _validate_changes(self, parameters: List[Parameter]) -> SetParametersResult:
         changed = dict(self._flat)
         for parameter in parameters:
-            if parameter.name in self._specs:
+            if parameter.name in self._schema.by_name:
                 changed[parameter.name] = _plain(parameter.value)
         try:
-            params = params_from_flat(changed)
+            params = self._schema.build(changed)
             if self._on_change is not None and params != self.params:
                 self._on_change(params)
         except ValueError as error:
@@ -222,13 +190,18 @@ def choose_dds_profile(environ=os.environ) -> Optional[str]:
 def run_node(node_factory: Callable[[], Node], name: str,
              args: Optional[List[str]] = None) -> int:
     """
-    Run a node the Jazzy way; a configuration error ends with one line and exit code 2.
+    Run a node as ros2/examples' ``jazzy`` branch does; a configuration error exits 2.
 
-    One thread spins every callback (on two cores a thread pool costs more than it gives).
-    SIGINT and SIGTERM end the spin between callbacks; the context is shut down only after
-    the last callback has returned, so no callback publishes on a dead context. Fast DDS gets
-    the packaged profile first (:func:`choose_dds_profile`), so that no publish blocks the
-    loop when a link goes down.
+    ``rclpy.init(args=...)``, the node, spin inside ``try/except (KeyboardInterrupt,
+    ExternalShutdownException)``, and in ``finally`` the node destroyed and
+    ``rclpy.try_shutdown()``. One documented difference: rclpy's own SIGINT/SIGTERM handler
+    shuts the context down at once, so a callback running at that moment would publish on a
+    dead context and end the node with a traceback. Here the signal only triggers a guard
+    condition, whose callback (run by the executor like any other) completes the future the
+    spin waits on: the spin returns after the running callback, and the context is shut down
+    only after that. One thread spins every callback (on two cores a thread pool
+    costs more than it gives). Fast DDS gets the packaged profile first
+    (:func:`choose_dds_profile`), so that no publish blocks the loop when a link goes down.
     """
     profile = choose_dds_profile()
     try:
@@ -245,14 +218,13 @@ def run_node(node_factory: Callable[[], Node], name: str,
     if profile is not None:
         node.get_logger().info(f'Fast DDS profile {profile} (non-blocking UDP sends); set '
                                f'{DDS_PROFILE_VARIABLES[0]} to use your own')
-    stop = threading.Event()
+    stop = Future()
+    wake = node.create_guard_condition(lambda: stop.done() or stop.set_result(True))
     for number in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(number, lambda *_: stop.set())
+        signal.signal(number, lambda *_: wake.trigger())
     executor = SingleThreadedExecutor()
-    executor.add_node(node)
     try:
-        while not stop.is_set() and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+        rclpy.spin_until_future_complete(node, stop, executor=executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

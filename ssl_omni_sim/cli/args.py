@@ -9,10 +9,7 @@ import argparse
 import math
 import os
 import tempfile
-from typing import Any, Dict, Mapping, Optional, Tuple
-
-from ssl_omni_control.model.params import (ConfigError, OmniParams, params_from_flat,
-                                           read_params_file)
+from typing import Optional
 
 
 def finite_positive(text: str) -> float:
@@ -89,24 +86,3 @@ def check_output(option: str, text: Optional[str], extension: str = '') -> None:
         writable_file(text, extension)
     except ValueError as error:
         raise ValueError(f'argument {option}: {error}') from None
-
-
-def load_config(path: str, overrides: Optional[Mapping[str, Any]] = None, *,
-                node_name: str = '') -> Tuple[Dict[str, Any], OmniParams]:
-    """
-    Read a params file, apply command-line ``overrides``, validate; return (flat, params).
-
-    With ``node_name``, that node's block is merged over ``/**`` as ``--params-file`` does.
-
-    Raises
-    ------
-    ConfigError
-        For the file or the first invalid parameter, with the file's name.
-
-    """
-    flat = read_params_file(path, node_name)
-    flat.update(overrides or {})
-    try:
-        return flat, params_from_flat(flat)
-    except ConfigError as error:
-        raise error.with_source(path) from None

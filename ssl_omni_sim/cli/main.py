@@ -20,11 +20,13 @@ from typing import Dict, Optional, Sequence
 import numpy as np
 
 from ssl_omni_control.control.controller import design_loop
+from ssl_omni_control.control.schema import CONTROLLER_SCHEMA
 from ssl_omni_control.model import envelope
 from ssl_omni_control.model.coupling import coupling_figures
 from ssl_omni_control.model.dynamics import OmniModel
-from ssl_omni_control.model.params import ConfigError, load_params
-from ssl_omni_sim.cli.args import finite_positive, load_config
+from ssl_omni_control.model.params import MODEL_SCHEMA
+from ssl_omni_control.model.schema import ConfigError
+from ssl_omni_sim.cli.args import finite_positive
 from ssl_omni_sim.ros import run
 from ssl_omni_sim.studies import compare, sweep
 
@@ -131,7 +133,7 @@ def _print_model(model: OmniModel, figures: Dict[str, object], config: str) -> N
 
 
 def _command_model(arguments: argparse.Namespace) -> int:
-    model = OmniModel(load_params(arguments.config))
+    model = OmniModel(MODEL_SCHEMA.load(arguments.config)[1])
     figures = model_figures(model, rate_hz=arguments.rate, bandwidth_hz=arguments.bandwidth)
     if arguments.json:
         json.dump(figures, sys.stdout)
@@ -191,8 +193,8 @@ def _print_gains(gains, params) -> None:
 
 
 def _command_gains(arguments: argparse.Namespace) -> int:
-    _, params = load_config(arguments.config,
-                            {'controller.mode': arguments.mode} if arguments.mode else None)
+    _, params = CONTROLLER_SCHEMA.load(
+        arguments.config, {'controller.mode': arguments.mode} if arguments.mode else None)
     gains = design_loop(params, OmniModel(params))
     if arguments.json:
         json.dump({'mode': gains.mode, 'rate_hz': params.controller.rate_hz,

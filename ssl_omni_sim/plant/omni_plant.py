@@ -74,7 +74,8 @@ from scipy.linalg import expm
 
 from ssl_omni_control.model import se2
 from ssl_omni_control.model.dynamics import back_emf_damping, OmniModel, velocity_product_body
-from ssl_omni_control.model.params import OmniParams, PARAMETER_SPECS
+from ssl_omni_control.model.schema import OmniParams
+from ssl_omni_sim.plant.schema import PLANT_SCHEMA
 
 #: Default longest sub-step of the rigid-body integrator [s].
 DEFAULT_MAX_SUBSTEP = 1e-3
@@ -518,7 +519,7 @@ class OmniPlant:
         """
         Apply new run-time parameters, keeping the state, the time and the command.
 
-        Only the parameters the schema marks writable (``read_only=False``) may differ:
+        Only the plant schema's run-time parameters (``PLANT_SCHEMA.runtime``) may differ:
         ``motor.max_current``, ``motor.supply_voltage``, ``plant.encoder_noise_std`` and
         ``plant.command_timeout``. The command in force is clamped again to the new limit and
         keeps its time stamp; the noise generator continues.
@@ -530,8 +531,8 @@ class OmniPlant:
 
         """
         for section in ('robot', 'motor', 'wheel', 'plant'):
-            writable = {spec.name.split('.', 1)[1] for spec in PARAMETER_SPECS
-                        if spec.name.startswith(section + '.') and not spec.read_only}
+            writable = {name.split('.', 1)[1] for name in PLANT_SCHEMA.runtime
+                        if name.startswith(section + '.')}
             old, new = getattr(self._params, section), getattr(params, section)
             if replace(new, **{name: getattr(old, name) for name in writable}) != old:
                 allowed = ', '.join(sorted(writable)) or 'none'

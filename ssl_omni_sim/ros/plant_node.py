@@ -31,9 +31,10 @@ from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data, QoSProfile
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
-from ssl_omni_control.model.params import OmniParams
+from ssl_omni_control.model.schema import OmniParams
 from ssl_omni_control.ros.parameters import clipped, NodeParameters, run_node
 from ssl_omni_sim.plant.omni_plant import OmniPlant, PlantInputError
+from ssl_omni_sim.plant.schema import PLANT_SCHEMA
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
@@ -58,7 +59,7 @@ class OmniPlantNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('omni_plant', **kwargs)
-        self._config = NodeParameters(self, on_change=self._check_change)
+        self._config = NodeParameters(self, PLANT_SCHEMA, on_change=self._check_change)
         params = self._config.params
         self._plant = OmniPlant(params)
         self._names = wheel_joint_names(params.robot.wheel_count)

@@ -35,12 +35,13 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from ssl_omni_control.model.dynamics import OmniModel
-from ssl_omni_control.model.params import ConfigError, OmniParams
+from ssl_omni_control.model.schema import ConfigError, OmniParams
 from ssl_omni_control.ros.controller_node import OmniControllerNode
 from ssl_omni_control.ros.parameters import choose_dds_profile
-from ssl_omni_sim.cli.args import check_output, load_config
+from ssl_omni_sim.cli.args import check_output
 from ssl_omni_sim.ros.plant_node import OmniPlantNode
 from ssl_omni_sim.ros.recording import McapRecorder
+from ssl_omni_sim.studies.config import load_config
 from ssl_omni_sim.studies.lockstep import RunRecord
 from ssl_omni_sim.studies.report import analyse, format_report
 from ssl_omni_sim.studies.scenarios import (get_scenario, require_control_steps, Scenario,

@@ -43,12 +43,12 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 from ssl_omni_control.model.coupling import coupling_figures, CouplingFigures
 from ssl_omni_control.model.dynamics import OmniModel
-from ssl_omni_control.model.params import SPECS_BY_NAME
 from ssl_omni_sim.cli.args import integer_at_least
+from ssl_omni_sim.studies.config import load_config, STUDY_SCHEMA
 from ssl_omni_sim.studies.scenarios import get_scenario, Scenario
 from ssl_omni_sim.studies.sweep import (check_output, CLOSED_LOOP_COLUMNS, DEFAULT_POINTS,
                                         describe, evaluate, Outcome, ParamRange, positive_int,
-                                        range_argument, read_config, validate, variant_params)
+                                        range_argument, validate, variant_params)
 
 #: Below this relative gap between corrected SISO and LQR, corrected SISO is enough.
 GAP_THRESHOLD = 0.10
@@ -402,7 +402,7 @@ def _table_header(conditions: Sequence[str], width: int) -> List[str]:
 
 def setting_text(setting: Setting, base: Mapping[str, Any]) -> List[str]:
     """Return the sentences that say which plant and LQR delay model the study used."""
-    spec = SPECS_BY_NAME['controller.lqr.delay_steps']
+    spec = STUDY_SCHEMA.by_name['controller.lqr.delay_steps']
     in_file = base.get(spec.name, spec.default)
     plant = ('plant.model rigid_body: the velocity-product term of MODEL_NOTES E3, which no '
              'controller models' if setting.plant_model == 'rigid_body' else
@@ -659,7 +659,7 @@ def run_compare_command(arguments: argparse.Namespace) -> int:
     check_output('--plot', arguments.plot, '.png')
     if arguments.vary is not None and arguments.vary.step is None and arguments.points < 2:
         raise ValueError('argument --points: must be at least 2')
-    base = read_config(arguments.config)
+    base, _ = load_config(arguments.config)
     scenarios = load_scenarios(arguments.scenarios, arguments.seed)
     setting = Setting(arguments.plant_model, arguments.lqr_delay_steps)
     plan = plan_study(base, scenarios, conditions=FEEDFORWARD_CHOICES[arguments.feedforward],

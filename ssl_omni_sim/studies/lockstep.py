@@ -14,7 +14,7 @@ from typing import List, Optional
 
 import numpy as np
 from ssl_omni_control.control.controller import OmniController
-from ssl_omni_control.model.params import OmniParams
+from ssl_omni_control.model.schema import OmniParams
 from ssl_omni_sim.plant.omni_plant import OmniPlant
 from ssl_omni_sim.studies.scenarios import Scenario
 

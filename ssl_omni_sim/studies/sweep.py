@@ -32,9 +32,9 @@ from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Seque
 
 import numpy as np
 from ssl_omni_control.model.envelope import compute_envelope
-from ssl_omni_control.model.params import (ConfigError, DOUBLE, INTEGER, OmniParams,
-                                           params_from_flat, read_params_file, SPECS_BY_NAME)
+from ssl_omni_control.model.schema import ConfigError, DOUBLE, INTEGER, OmniParams
 from ssl_omni_sim.cli.args import check_output, finite_positive, integer_at_least
+from ssl_omni_sim.studies.config import load_config, params_from_flat, STUDY_SCHEMA
 from ssl_omni_sim.studies.lockstep import run_lockstep
 from ssl_omni_sim.studies.report import analyse, RunReport
 from ssl_omni_sim.studies.scenarios import (get_scenario, require_control_steps, Scenario,
@@ -119,12 +119,12 @@ class ParamRange:
     @property
     def integer(self) -> bool:
         """Whether the parameter is an integer one (its values are then ints)."""
-        return SPECS_BY_NAME[self.name].kind == INTEGER
+        return STUDY_SCHEMA.by_name[self.name].kind == INTEGER
 
     @property
     def unit(self) -> str:
         """Return the unit of the parameter (the schema's)."""
-        return SPECS_BY_NAME[self.name].unit
+        return STUDY_SCHEMA.by_name[self.name].unit
 
     def count(self, points: int = DEFAULT_POINTS) -> int:
         """
@@ -196,10 +196,10 @@ def parse_range(text: str) -> ParamRange:
     name = name.strip()
     if not equals or not name:
         raise ValueError(f'must be NAME=LO:HI or NAME=LO:HI:STEP, got {text!r}')
-    spec = SPECS_BY_NAME.get(name)
+    spec = STUDY_SCHEMA.by_name.get(name)
     if spec is None:
         raise ValueError(f'{name!r} is not a parameter of the schema (see ssl_omni_control.'
-                         'params.PARAMETER_SPECS)')
+                         'the schemas of ssl_omni_sim.studies.config)')
     if spec.kind not in (DOUBLE, INTEGER):
         raise ValueError(f'{name!r} is not a numeric parameter ({spec.kind}): only numbers '
                          'can be swept')
@@ -301,16 +301,6 @@ def validate(base: Mapping[str, Any], variants: Sequence[Sequence[Tuple[str, Any
             where = f'{source}: ' if source else ''
             raise ValueError(f'{where}variant {describe(overrides) or "(the file)"}: '
                              f'{error}') from None
-
-
-def read_config(path: str) -> Dict[str, Any]:
-    """Read and validate a params file; return its flat mapping (errors name the file)."""
-    flat = read_params_file(path)
-    try:
-        params_from_flat(flat)
-    except ConfigError as error:
-        raise error.with_source(path) from None
-    return flat
 
 
 # --- figures -------------------------------------------------------------------------------
@@ -630,7 +620,7 @@ def run_sweep_command(arguments: argparse.Namespace) -> int:
     if arguments.out and arguments.plot and \
             os.path.abspath(arguments.out) == os.path.abspath(arguments.plot):
         raise ValueError('arguments --out and --plot must name different files')
-    base = read_config(arguments.config)
+    base, _ = load_config(arguments.config)
     scenario = get_scenario(arguments.scenario, seed=arguments.seed)
     variants = grid(arguments.param, arguments.points)
     validate(base, variants, arguments.config, scenarios=(scenario,))
