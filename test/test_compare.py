@@ -19,7 +19,7 @@ from ssl_omni_control.model.coupling import coupling_figures
 from ssl_omni_control.model.dynamics import OmniModel
 from ssl_omni_control.model.schema import read_params_file
 from ssl_omni_sim.cli.main import main
-from ssl_omni_sim.studies import compare
+from ssl_omni_sim.studies import compare, engine
 from ssl_omni_sim.studies.config import params_from_flat
 from ssl_omni_sim.studies.lockstep import run_lockstep
 from ssl_omni_sim.studies.report import analyse
@@ -264,7 +264,7 @@ BAD_INPUTS = {
 @pytest.mark.parametrize('case', sorted(BAD_INPUTS))
 def test_bad_input_exits_2_with_one_line_before_any_work(case, tmp_path, monkeypatch, capsys):
     """Each bad input: exit code 2, one stderr line, no run started and no plot written."""
-    monkeypatch.setattr(compare, 'evaluate', lambda *a, **k: pytest.fail('a run started'))
+    monkeypatch.setattr(engine, 'worker_pool', lambda *a, **k: pytest.fail('a run started'))
     arguments, message = BAD_INPUTS[case]
     arguments = [item.replace('{tmp}', str(tmp_path)) for item in arguments]
     if '--config' not in arguments:
@@ -283,7 +283,7 @@ def test_bad_input_exits_2_with_one_line_before_any_work(case, tmp_path, monkeyp
 
 def test_malformed_scenario_file_exits_2(tmp_path, monkeypatch, capsys):
     """A scenario file that does not parse: exit 2 and one line naming it."""
-    monkeypatch.setattr(compare, 'evaluate', lambda *a, **k: pytest.fail('a run started'))
+    monkeypatch.setattr(engine, 'worker_pool', lambda *a, **k: pytest.fail('a run started'))
     bad = tmp_path / 'broken.yaml'
     bad.write_text('segments: [\n', encoding='utf-8')
     code = main(['compare', '--config', REPORT_CONFIG, '--scenarios', str(bad)])

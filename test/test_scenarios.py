@@ -12,8 +12,7 @@ import os
 import pytest
 from ssl_omni_control.model.schema import read_params_file
 from ssl_omni_sim.cli.main import main
-# Imported before any test patches sweep.evaluate: compare binds it when first imported.
-from ssl_omni_sim.studies import compare, sweep  # noqa: F401
+from ssl_omni_sim.studies import engine
 from ssl_omni_sim.studies.config import params_from_flat
 from ssl_omni_sim.studies.lockstep import run_lockstep
 from ssl_omni_sim.studies.report import analyse
@@ -122,7 +121,7 @@ def test_analyse_refuses_an_empty_record(tmp_path):
 
 def test_sweep_refuses_a_zero_step_scenario_before_any_run(tmp_path, capsys, monkeypatch):
     """ssl_omni sweep: exit 2 with one line, no worker started, no CSV written."""
-    monkeypatch.setattr(sweep, 'evaluate', lambda *a, **k: pytest.fail('a run started'))
+    monkeypatch.setattr(engine, 'worker_pool', lambda *a, **k: pytest.fail('a run started'))
     path = _write(tmp_path, 'tiny.yaml', ZERO_STEP_SCENARIO)
     out = tmp_path / 'o.csv'
     code = main(['sweep', '--config', REPORT_CONFIG, '--param', 'motor.gear_ratio=2:3',
@@ -139,7 +138,7 @@ def test_sweep_refuses_a_zero_step_scenario_before_any_run(tmp_path, capsys, mon
 
 def test_sweep_refuses_a_scenario_too_short_for_a_swept_rate(tmp_path, capsys, monkeypatch):
     """Each variant's control rate counts: 1.5 ms is one period at 1 kHz, not at 500 Hz."""
-    monkeypatch.setattr(sweep, 'evaluate', lambda *a, **k: pytest.fail('a run started'))
+    monkeypatch.setattr(engine, 'worker_pool', lambda *a, **k: pytest.fail('a run started'))
     path = _write(tmp_path, 'short.yaml',
                   'duration: 0.0015\nsegments:\n  - {t: 0.0, twist: [1.0, 0.0, 0.0]}\n')
     code = main(['sweep', '--config', REPORT_CONFIG, '--param', 'controller.rate_hz=500:1000',
@@ -154,7 +153,7 @@ def test_sweep_refuses_a_scenario_too_short_for_a_swept_rate(tmp_path, capsys, m
 def test_a_zero_step_run_in_a_worker_fails_with_the_reason(tmp_path):
     """The worker checks too (ssl_omni compare validates no scenario): a message, no crash."""
     scenario = load_scenario_file(_write(tmp_path, 'tiny.yaml', ZERO_STEP_SCENARIO))
-    worker = sweep._Worker(read_params_file(REPORT_CONFIG), {'tiny': scenario}, None)
+    worker = engine._Worker(read_params_file(REPORT_CONFIG), {'tiny': scenario}, None)
     outcome = worker.run(0, ((), 'tiny'))
     assert outcome.report is None and outcome.figures == {}
     assert outcome.error == ("ScenarioError: scenario 'tiny': duration must be at least one "

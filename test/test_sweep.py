@@ -18,7 +18,7 @@ import pytest
 from ssl_omni_control.model.envelope import compute_envelope
 from ssl_omni_control.model.schema import read_params_file
 from ssl_omni_sim.cli.main import main
-from ssl_omni_sim.studies import sweep
+from ssl_omni_sim.studies import engine, sweep
 from ssl_omni_sim.studies.config import params_from_flat
 from ssl_omni_sim.studies.lockstep import run_lockstep
 from ssl_omni_sim.studies.report import analyse
@@ -151,13 +151,15 @@ def test_one_parameter_sweep_plot_and_stdout_csv(scenario_file, tmp_path, capsys
 
 
 def test_workers_import_nothing_of_ros():
-    """A worker process has none of the ROS modules, even when this process has rclpy."""
+    """A worker process has none of the ROS modules, even when this process has them."""
     try:
         import rclpy  # noqa: F401
     except ImportError:
         pass
-    with sweep.worker_pool(1, {}, {}) as pool:
-        assert pool.apply(sweep.loaded_ros_modules) == []
+    assert engine.WORKER_MODULE == engine.__name__      # what the fork server preloads
+    assert 'ssl_omni_sim.ros.run' in engine.loaded_ros_modules()   # through the command line
+    with engine.worker_pool(1, {}, {}) as pool:
+        assert pool.apply(engine.loaded_ros_modules) == []
 
 
 def test_parse_range_values():
@@ -285,7 +287,7 @@ def test_bad_input_exits_2_with_one_line_before_any_work(case, tmp_path, capsys,
     def no_work(*arguments, **keywords):
         raise AssertionError('a run started')
 
-    monkeypatch.setattr(sweep, 'evaluate', no_work)
+    monkeypatch.setattr(engine, 'worker_pool', no_work)
     arguments, message = BAD_INPUTS[case]
     arguments = [item.replace('{tmp}', str(tmp_path)) for item in arguments]
     if '--config' not in arguments:
@@ -308,7 +310,7 @@ def test_bad_input_exits_2_with_one_line_before_any_work(case, tmp_path, capsys,
 
 def test_malformed_scenario_file_exits_2(tmp_path, capsys, monkeypatch):
     """A scenario file that is not valid: exit 2, one line naming the file."""
-    monkeypatch.setattr(sweep, 'evaluate', lambda *a, **k: pytest.fail('a run started'))
+    monkeypatch.setattr(engine, 'worker_pool', lambda *a, **k: pytest.fail('a run started'))
     bad = tmp_path / 'bad.yaml'
     bad.write_text('segments:\n  - {t: 0.0, twist: [1.0, 0.0]}\n', encoding='utf-8')
     code = main(['sweep', '--config', REPORT_CONFIG, '--param', 'motor.gear_ratio=2:3',
@@ -324,7 +326,7 @@ def test_a_failing_variant_gives_nan_figures_and_its_error(scenario_file):
     """A run that raises does not stop the sweep: its row has nan figures and the message."""
     base = read_params_file(REPORT_CONFIG)
     scenario = load_scenario_file(scenario_file)
-    worker = sweep._Worker(base, {'short': scenario}, None)
+    worker = engine._Worker(base, {'short': scenario}, None)
     failed = worker.run(0, ((('plant.rate_hz', 1500.0),), 'short'))
     assert failed.report is None and 'whole multiple' in failed.error
     good = worker.run(1, ((('motor.gear_ratio', 3.5),), 'short'))

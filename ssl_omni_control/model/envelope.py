@@ -2,9 +2,10 @@
 Performance envelope: the acceleration and speed limits of the robot in every direction.
 
 The report's §7 leaves "the acceleration limits imposed by floor friction" and "the influence of
-the design parameters on performance" open; this module computes them from the model, and
-``ssl_omni envelope`` prints and plots them. Pure numpy/scipy: a sweep over design parameters
-calls :func:`compute_envelope` once per variant.
+the design parameters on performance" open; this module computes them from the model (the
+robot's sections of the configuration alone). Pure numpy/scipy: a sweep over design
+parameters calls :func:`compute_envelope` once per variant, and ``ssl_omni envelope`` prints
+and plots it (:mod:`ssl_omni_sim.studies.envelope_report`).
 
 Directions are in ``base_link`` (REP-103): theta = 0 forward, 90° left. A direction of travel
 is the body twist direction ``u = [cos theta, sin theta, 0]`` (translation without rotation);
@@ -45,13 +46,9 @@ Top speed (supply voltage)
     ``voltage_margin`` is not applied.
 """
 
-import argparse
 from dataclasses import dataclass
-import json
 import math
 import numbers
-import os
-import sys
 from typing import Any, Dict, Optional, Sequence, Tuple, Union
 
 import numpy as np
@@ -60,8 +57,6 @@ from scipy.sparse import coo_matrix
 from ssl_omni_control.model.dynamics import OmniModel
 from ssl_omni_control.model.params import MotorParams
 from ssl_omni_control.model.schema import OmniParams
-from ssl_omni_sim.cli.args import finite_positive, writable_png
-from ssl_omni_sim.studies.config import load_params
 
 #: Standard gravity g [m/s²].
 STANDARD_GRAVITY = 9.80665
@@ -69,10 +64,6 @@ STANDARD_GRAVITY = 9.80665
 DEFAULT_DIRECTION_COUNT = 72
 #: Ways to share the weight between the wheels (see the module docstring).
 LOAD_SHARES = ('equal', 'static')
-#: Direction step of the ``ssl_omni envelope`` table and JSON [deg], by default.
-DEFAULT_TABLE_STEP_DEG = 15.0
-#: Direction step of the ``--plot`` figure [deg].
-PLOT_STEP_DEG = 1.0
 #: The rotation twist direction ``[0, 0, 1]``: spin about the reference point.
 ROTATION = np.array([0.0, 0.0, 1.0])
 #: Relative margin under which a constraint is said not to limit (the LP solves to ~1e-9).
@@ -81,8 +72,6 @@ LIMIT_RTOL = 1e-6
 CURRENT = 'current'
 SUPPLY = 'supply'
 FLOOR = 'floor'
-
-_NAMED_DIRECTIONS = {0: 'forward', 90: 'left', 180: 'back', 270: 'right'}
 
 
 def _frozen(array) -> np.ndarray:
@@ -398,194 +387,3 @@ def compute_envelope(params: OmniParams, *, mu: Optional[float] = None,
         load_share=load_share, wheel_loads=_frozen(loads),
         acceleration_limited_by=tuple(limited_by[:-1]),
         angular_acceleration_limited_by=limited_by[-1], **figures)
-
-
-# --- ssl_omni envelope ---------------------------------------------------------------------
-
-
-def _table_step(text: str) -> float:
-    value = finite_positive(text)
-    if value > 90.0:
-        raise argparse.ArgumentTypeError(f'must be at most 90 deg, got {text!r}')
-    return value
-
-
-def add_parser(commands) -> argparse.ArgumentParser:
-    """Register ``ssl_omni envelope`` in the subparsers ``commands`` of ``ssl_omni``."""
-    parser = commands.add_parser(
-        'envelope', help='print the acceleration and speed limits in every direction',
-        description='Largest acceleration from rest (motor.max_current) and top speed '
-                    '(supply voltage) in every direction of travel and for rotation, from '
-                    'the model; with --mu also the floor friction limit.')
-    parser.add_argument('--config', required=True, metavar='FILE', help='ROS 2 params file')
-    parser.add_argument('--mu', type=finite_positive, metavar='MU',
-                        help='floor friction coefficient: add the floor limit (e.g. 0.8)')
-    parser.add_argument('--load-share', choices=LOAD_SHARES, default='equal',
-                        help="normal load per wheel: 'equal' m g / n (default) or 'static' "
-                             '(statics of the layout and robot.com_offset)')
-    parser.add_argument('--step', type=_table_step, default=DEFAULT_TABLE_STEP_DEG,
-                        metavar='DEG', help='direction step of the table and JSON '
-                                            f'(default {DEFAULT_TABLE_STEP_DEG:g} deg)')
-    parser.add_argument('--plot', type=writable_png, metavar='OUT.png',
-                        help=f'also write a polar plot (every {PLOT_STEP_DEG:g} deg)')
-    parser.add_argument('--json', action='store_true', help='print one JSON object')
-    parser.set_defaults(handler=run_envelope_command)
-    return parser
-
-
-def _direction_name(degrees: float) -> str:
-    rounded = round(degrees)
-    return _NAMED_DIRECTIONS.get(rounded, '') if abs(degrees - rounded) < 1e-9 else ''
-
-
-def _layout_text(params: OmniParams) -> str:
-    robot = params.robot
-    angles = ', '.join(f'{math.degrees(a):g}' for a in robot.wheel_angles)
-    return f'{robot.wheel_count} wheels at alpha = [{angles}] deg'
-
-
-def format_envelope(envelope: Envelope, params: OmniParams, config: str) -> str:
-    """Return the table of ``ssl_omni envelope``: one row per direction, then rotation."""
-    robot, motor, controller = params.robot, params.motor, params.controller
-    floor = envelope.mu is not None
-    lines = [
-        f'Performance envelope of {config}',
-        f'  robot: {_layout_text(params)}, m = {robot.mass:g} kg, '
-        f'I_cm = {robot.inertia:g} kg*m^2, r = {robot.wheel_radius:g} m',
-        f'  motors from rest: |j_i| <= {envelope.current_limit:g} A '
-        f'({_limit_words(envelope.current_limited_by, motor)}); best currents (LP) and '
-        'eq. (21) allocation',
-        f'  top speed: wheels <= {envelope.wheel_speed_limit:.1f} rad/s '
-        f'({_limit_words(envelope.speed_limited_by, motor)}; steady state of eq. 25 with E2)',
-    ]
-    if floor:
-        loads = ', '.join(f'{load:.2f}' for load in envelope.wheel_loads)
-        lines.append(f'  floor: mu = {envelope.mu:g}, |F_i| <= mu N_i per wheel, '
-                     f'N = [{loads}] N ({envelope.load_share} shares of m g)')
-    lines.append(f'  controller limits: {controller.max_linear_acceleration:g} m/s^2, '
-                 f'{controller.max_linear_velocity:g} m/s, '
-                 f'{controller.max_angular_acceleration:g} rad/s^2, '
-                 f'{controller.max_angular_velocity:g} rad/s')
-    lines.append('')
-    names = ['direction', '', 'motors LP', 'eq. (21)'] + (['floor+motors'] if floor else [])
-    units = ['[deg]', '', '[m/s^2]', '[m/s^2]'] + (['[m/s^2]'] if floor else [])
-    widths = [9, 8, 11, 10] + ([14] if floor else [])
-    names += ['top speed', 'accel limited by']
-    units += ['[m/s]', '']
-    widths += [11, 0]
-    for row in (names, units):
-        lines.append(' '.join(f'{text:>{width}}' if width else f' {text}'
-                              for text, width in zip(row, widths)).rstrip())
-    usable = envelope.usable_acceleration
-    short_acceleration = usable < controller.max_linear_acceleration
-    short_speed = envelope.top_speed < controller.max_linear_velocity
-    for index, degrees in enumerate(envelope.directions_deg):
-        cells = [f'{degrees:9.1f}', f' {_direction_name(degrees):<7}',
-                 f'{envelope.max_acceleration[index]:11.2f}',
-                 f'{envelope.pattern_acceleration[index]:10.2f}']
-        if floor:
-            cells.append(f'{envelope.floor_limited_acceleration[index]:14.2f}')
-        if short_acceleration[index]:
-            cells[-1] = cells[-1][1:] + '*'
-        cells.append(f'{envelope.top_speed[index]:11.2f}')
-        if short_speed[index]:
-            cells[-1] = cells[-1][1:] + '*'
-        cells.append(f'  {envelope.acceleration_limited_by[index]}')
-        lines.append(' '.join(cells))
-    if short_acceleration.any() or short_speed.any():
-        lines.append('* below the controller limit (controller.max_linear_acceleration or '
-                     'max_linear_velocity):')
-        lines.append('  the reference can ask for more than the robot can do there')
-    lines.append('')
-    floor_text = (f', {envelope.floor_limited_angular_acceleration:.1f} (floor+motors)'
-                  if floor else '')
-    lines.append(f'rotation: angular acceleration {envelope.max_angular_acceleration:.1f} '
-                 f'rad/s^2 (motors LP), {envelope.pattern_angular_acceleration:.1f} '
-                 f'(eq. 21){floor_text}, limited by {envelope.angular_acceleration_limited_by}')
-    lines.append(f'          top spin {envelope.top_angular_speed:.1f} rad/s')
-    return '\n'.join(lines)
-
-
-def _limit_words(limited_by: str, motor: MotorParams) -> str:
-    if limited_by == CURRENT:
-        return 'motor.max_current'
-    return f'supply {motor.supply_voltage:g} V'
-
-
-def envelope_json(envelope: Envelope, params: OmniParams, config: str) -> Dict[str, Any]:
-    """Return the JSON object of ``ssl_omni envelope --json``."""
-    controller = params.controller
-    figures = envelope.as_dict()
-    figures.update({
-        'config': config,
-        'wheel_count': params.robot.wheel_count,
-        'wheel_angles_deg': [math.degrees(a) for a in params.robot.wheel_angles],
-        'gravity': STANDARD_GRAVITY,
-        'controller_limits': {
-            'max_linear_acceleration': controller.max_linear_acceleration,
-            'max_linear_velocity': controller.max_linear_velocity,
-            'max_angular_acceleration': controller.max_angular_acceleration,
-            'max_angular_velocity': controller.max_angular_velocity,
-        },
-        'units': {'acceleration': 'm/s^2', 'speed': 'm/s', 'angular_acceleration': 'rad/s^2',
-                  'angular_speed': 'rad/s', 'current': 'A', 'force': 'N',
-                  'wheel_speed': 'rad/s', 'direction': 'deg, base_link, 0 forward, 90 left'},
-    })
-    return figures
-
-
-def write_envelope_plot(envelope: Envelope, params: OmniParams, config: str, path: str) -> None:
-    """Write the polar plot of ``envelope`` to ``path`` (PNG)."""
-    # Imported here: matplotlib is slow to import and only this command needs it.
-    from ssl_omni_sim.studies.plots import plot_envelope
-
-    robot, controller = params.robot, params.controller
-    notes = [f'rotation: {envelope.max_angular_acceleration:.0f} rad/s^2 (motors)'
-             + (f', {envelope.floor_limited_angular_acceleration:.0f} rad/s^2 (floor, '
-                f'mu = {envelope.mu:g})' if envelope.mu is not None else '')
-             + f'; top spin {envelope.top_angular_speed:.1f} rad/s',
-             f'motors: |j_i| <= {envelope.current_limit:g} A; wheels <= '
-             f'{envelope.wheel_speed_limit:.0f} rad/s at {params.motor.supply_voltage:g} V; '
-             f'm = {robot.mass:g} kg, r = {robot.wheel_radius:g} m']
-    if envelope.mu is not None:
-        notes.append(f'floor: each wheel |F_i| <= mu N_i, {envelope.load_share} load shares '
-                     f'of m g = {robot.mass * STANDARD_GRAVITY:.1f} N')
-    else:
-        notes.append('floor friction not included (ssl_omni envelope --mu MU, e.g. 0.8)')
-    plot_envelope(
-        path, title=f'Performance envelope of {os.path.basename(config)}: {_layout_text(params)}',
-        directions_rad=envelope.directions_rad, max_acceleration=envelope.max_acceleration,
-        pattern_acceleration=envelope.pattern_acceleration,
-        floor_limited_acceleration=envelope.floor_limited_acceleration, mu=envelope.mu,
-        top_speed=envelope.top_speed,
-        acceleration_reference=controller.max_linear_acceleration,
-        speed_reference=controller.max_linear_velocity,
-        wheel_angles_rad=robot.wheel_angles, notes=notes)
-
-
-def run_envelope_command(arguments: argparse.Namespace) -> int:
-    """Run ``ssl_omni envelope``: print the table (or JSON), write the plot; return 0."""
-    params = load_params(arguments.config)
-    step = math.radians(arguments.step)
-    angles = np.arange(0.0, 2.0 * math.pi - 1e-9, step)
-    envelope = compute_envelope(params, mu=arguments.mu, directions=angles,
-                                load_share=arguments.load_share)
-    if arguments.plot:
-        fine = compute_envelope(params, mu=arguments.mu,
-                                directions=int(round(360.0 / PLOT_STEP_DEG)),
-                                load_share=arguments.load_share)
-        try:
-            write_envelope_plot(fine, params, arguments.config, arguments.plot)
-        except OSError as error:
-            raise ValueError(f'argument --plot: cannot write {arguments.plot!r} '
-                             f'({error.strerror or error})') from None
-    if arguments.json:
-        figures = envelope_json(envelope, params, arguments.config)
-        figures['plot'] = arguments.plot
-        json.dump(figures, sys.stdout)
-        sys.stdout.write('\n')
-    else:
-        print(format_envelope(envelope, params, arguments.config))
-        if arguments.plot:
-            print(f'plot: {arguments.plot}')
-    return 0

@@ -1,5 +1,5 @@
 """
-The robot's parameters: the ``robot``, ``motor`` and ``wheel`` sections (report §§2-5).
+The robot's parameters: the ``robot``, ``motor``, ``wheel`` and ``floor`` sections.
 
 :data:`ROBOT_SECTIONS` is the part of the configuration every node and tool reads (see
 :mod:`ssl_omni_control.model.schema` for the format and the loader); :data:`MODEL_SCHEMA`
@@ -53,10 +53,31 @@ ROBOT_SPECS: Tuple[ParamSpec, ...] = (
     spec('motor.max_current', DOUBLE, None, 'A', 'Current limit of the motor driver.',
          POSITIVE),
     spec('motor.supply_voltage', DOUBLE, None, 'V', 'Supply (battery) voltage.', POSITIVE),
+    spec('motor.coulomb_friction', DOUBLE, 0.0, 'N*m',
+         'Dry (Coulomb) friction torque at the motor shaft; the wheel sees N eta times it. '
+         "0 (the default) leaves the report's viscous-only model.", NON_NEGATIVE),
     spec('wheel.inertia', DOUBLE, None, 'kg*m^2', 'Wheel spin inertia J_w (eq. 17).',
          NON_NEGATIVE),
     spec('wheel.viscous_friction', DOUBLE, None, 'N*m*s/rad',
          'Wheel viscous friction B_w (eq. 17).', NON_NEGATIVE),
+    spec('wheel.coulomb_friction', DOUBLE, 0.0, 'N*m',
+         'Dry (Coulomb) friction torque at the wheel axle; 0 (the default) leaves the '
+         "report's viscous-only model.", NON_NEGATIVE),
+    spec('floor.mu', DOUBLE, 0.8, '1',
+         'Friction coefficient of wheel on floor along the rolling direction. An estimate: '
+         'no SSL team publishes a measured carpet value; 0.8 is what grSim uses for its '
+         'wheel contact.', POSITIVE),
+    spec('floor.roller_mu', DOUBLE, 0.05, '1',
+         'Friction of the rollers against sliding along the wheel axle (0: ideal rollers); '
+         '0.05 as grSim has it, an estimate.', NON_NEGATIVE),
+    spec('floor.slip_velocity', DOUBLE, 0.01, 'm/s',
+         'Slip speed at which the regularised contact force F = mu N tanh(s / this) '
+         'reaches 76 % of mu N; smaller is closer to ideal Coulomb contact and stiffer.',
+         POSITIVE),
+    spec('floor.cm_height', DOUBLE, 0.049, 'm',
+         'Height of the centre of mass above the floor, for load transfer; 0.049 m is what '
+         'one open-source SSL robot design states, an estimate for others.', NON_NEGATIVE),
+    spec('floor.gravity', DOUBLE, 9.81, 'm/s^2', 'Gravitational acceleration g.', POSITIVE),
 )
 
 
@@ -90,6 +111,7 @@ class MotorParams:
     gear_efficiency: float
     max_current: float
     supply_voltage: float
+    coulomb_friction: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -98,6 +120,18 @@ class WheelParams:
 
     inertia: float
     viscous_friction: float
+    coulomb_friction: float = 0.0
+
+
+@dataclass(frozen=True)
+class FloorParams:
+    """The floor under the wheels: friction, the contact's regularisation, load transfer."""
+
+    mu: float
+    roller_mu: float
+    slip_velocity: float
+    cm_height: float
+    gravity: float
 
 
 def _robot_params(values: Mapping[str, Any], built: Mapping[str, Any]) -> RobotParams:
@@ -183,6 +217,10 @@ def _wheel_params(values: Mapping[str, Any], built: Mapping[str, Any]) -> WheelP
     return wheel
 
 
+def _floor_params(values: Mapping[str, Any], built: Mapping[str, Any]) -> FloorParams:
+    return FloorParams(**section_values(values, 'floor.'))
+
+
 def _specs_of(section: str) -> Tuple[ParamSpec, ...]:
     return tuple(item for item in ROBOT_SPECS if item.name.startswith(section + '.'))
 
@@ -192,6 +230,7 @@ ROBOT_SECTIONS: Tuple[Section, ...] = (
     Section('robot', _specs_of('robot'), _robot_params),
     Section('motor', _specs_of('motor'), _motor_params),
     Section('wheel', _specs_of('wheel'), _wheel_params, needs=('motor',)),
+    Section('floor', _specs_of('floor'), _floor_params),
 )
 #: The model's own schema: the robot alone (``ssl_omni model``, the envelope).
 MODEL_SCHEMA = Schema(*ROBOT_SECTIONS)

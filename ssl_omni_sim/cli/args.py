@@ -8,8 +8,11 @@ command line turns it into one line on stderr and exit code 2.
 import argparse
 import math
 import os
+import sys
 import tempfile
 from typing import Optional
+
+from ssl_omni_sim.studies.sweep import ParamRange, parse_range
 
 
 def finite_positive(text: str) -> float:
@@ -35,6 +38,18 @@ def integer_at_least(minimum: int):
         return value
     integer.__name__ = f'integer >= {minimum}'
     return integer
+
+
+#: --points and --jobs of ``ssl_omni sweep`` and ``ssl_omni compare``: at least one.
+positive_int = integer_at_least(1)
+
+
+def range_argument(text: str) -> ParamRange:
+    """Return :func:`~ssl_omni_sim.studies.sweep.parse_range` of ``text`` (an argparse type)."""
+    try:
+        return parse_range(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def writable_file(text: str, extension: str = '') -> str:
@@ -86,3 +101,12 @@ def check_output(option: str, text: Optional[str], extension: str = '') -> None:
         writable_file(text, extension)
     except ValueError as error:
         raise ValueError(f'argument {option}: {error}') from None
+
+
+def progress_bar(total: int, description: str, quiet: bool):
+    """Return a tqdm bar of ``total`` runs on stderr (disabled with ``quiet``)."""
+    # Imported here: ssl_omni builds every subcommand's parser, and only a run needs tqdm.
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=description, unit='run', file=sys.stderr, disable=quiet,
+                dynamic_ncols=True, mininterval=0.5)

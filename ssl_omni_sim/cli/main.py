@@ -5,8 +5,9 @@ Subcommands:
 
 - ``ssl_omni model --config FILE [--json] [--rate HZ]``: the robot's matrices.
 - ``ssl_omni gains --config FILE [--mode lqr|siso] [--json]``: the designed gains.
-- ``run``, ``compare``, ``envelope``, ``sweep``: the closed-loop tools of ``ssl_omni_sim``,
-  each registered by its module's ``add_parser``.
+- ``run``, ``compare``, ``envelope``, ``sweep``: the tools of the simulator and the studies,
+  each in its module of this package (``ssl_omni_sim.cli.run`` ...), registered by its
+  ``add_parser``.
 
 Every invalid input ends with exit code 2 and one line on stderr, before any work starts.
 """
@@ -21,14 +22,12 @@ import numpy as np
 
 from ssl_omni_control.control.controller import design_loop
 from ssl_omni_control.control.schema import CONTROLLER_SCHEMA
-from ssl_omni_control.model import envelope
 from ssl_omni_control.model.coupling import coupling_figures
 from ssl_omni_control.model.dynamics import OmniModel
 from ssl_omni_control.model.params import MODEL_SCHEMA
 from ssl_omni_control.model.schema import ConfigError
+from ssl_omni_sim.cli import compare, envelope, run, sweep
 from ssl_omni_sim.cli.args import finite_positive
-from ssl_omni_sim.ros import run
-from ssl_omni_sim.studies import compare, sweep
 
 EXIT_USAGE = 2
 

@@ -38,6 +38,10 @@ PLANT_SPECS: Tuple[ParamSpec, ...] = (
     spec('plant.lockstep', BOOL, False, '',
          'Step only when a current command answers the last published state (for '
          'deterministic closed-loop runs); the node then ignores real_time_factor.'),
+    spec('plant.coulomb_speed', DOUBLE, 0.1, 'rad/s',
+         'Wheel speed over which dry friction T_c tanh(omega / this) builds up: smaller is '
+         'closer to ideal Coulomb friction and stiffer (a wheel at rest is held by a '
+         'viscous-like slope T_c / this).', POSITIVE),
     spec('plant.command_timeout', DOUBLE, 0.1, 's',
          'No valid current command for this long means zero current (watchdog).', POSITIVE),
 )
@@ -56,6 +60,7 @@ class PlantParams:
     noise_seed: int
     lockstep: bool
     command_timeout: float
+    coulomb_speed: float = 0.1
 
 
 def _plant_params(values: Mapping[str, Any], built: Mapping[str, Any]) -> PlantParams:

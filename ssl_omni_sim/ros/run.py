@@ -1,27 +1,27 @@
 """
-``ssl_omni run``: the controller and plant nodes in closed loop over DDS, with a report.
+The controller and plant nodes in closed loop over DDS, driven by a scenario (``ssl_omni run``).
 
 One process, one executor, three nodes: ``omni_plant``, ``omni_controller`` and a scenario
 driver that publishes the scenario's cmd_vel and listens to every topic. By default the two
 step in lockstep in simulated time (the plant advances only once the controller has answered
 its last state, and the controller answers with the cmd_vel stamped at that state's time), so
 a run is as fast as the round trip allows and the same configuration gives the same report to
-the last digit. ``--realtime`` runs the nodes on their timers, paced to the wall clock.
+the last digit. ``realtime=True`` (``--realtime``) runs the nodes on their timers, paced to
+the wall clock.
 
-The report is :func:`ssl_omni_sim.studies.report.analyse` of the topics, the same as for a headless
-run of :func:`ssl_omni_sim.studies.lockstep.run_lockstep`.
+:func:`run_nodes` returns the record of the topics (:mod:`ssl_omni_sim.ros.assembly`), whose
+report (:func:`ssl_omni_sim.studies.report.analyse`) is the same as for a headless run of
+:func:`ssl_omni_sim.studies.lockstep.run_lockstep`. The command line is
+:mod:`ssl_omni_sim.cli.run`.
 """
 
-import argparse
-import json
 import os
-import sys
 import time
 from typing import Dict, List, Optional
 
 from geometry_msgs.msg import TwistStamped
 from msg_adapters import (array_to_twist_stamped, float64_multi_array_to_array,
-                          joint_state_to_arrays, MessageError, odometry_to_arrays, seconds_to_time,
+                          joint_state_to_arrays, MessageError, odometry_to_arrays,
                           twist_stamped_to_array, wheel_joint_names)
 from nav_msgs.msg import Odometry
 import numpy as np
@@ -34,18 +34,14 @@ from rclpy.qos import qos_profile_sensor_data, QoSProfile
 from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from ssl_omni_control.model.dynamics import OmniModel
-from ssl_omni_control.model.schema import ConfigError, OmniParams
+from ssl_omni_control.model.schema import OmniParams
 from ssl_omni_control.ros.controller_node import OmniControllerNode
 from ssl_omni_control.ros.parameters import choose_dds_profile
-from ssl_omni_sim.cli.args import check_output
+from ssl_omni_sim.ros.assembly import assemble_record, stamp_ns
 from ssl_omni_sim.ros.plant_node import OmniPlantNode
 from ssl_omni_sim.ros.recording import McapRecorder
-from ssl_omni_sim.studies.config import load_config
 from ssl_omni_sim.studies.lockstep import RunRecord
-from ssl_omni_sim.studies.report import analyse, format_report
-from ssl_omni_sim.studies.scenarios import (get_scenario, require_control_steps, Scenario,
-                                            ScenarioError)
+from ssl_omni_sim.studies.scenarios import Scenario
 from std_msgs.msg import Float64MultiArray
 
 #: Every topic of a run, with its type: what ``--record`` writes.
@@ -141,7 +137,7 @@ class ScenarioDriver(Node):
             self._recorder.write('/cmd_vel', serialize_message(msg), stamp_ns)
 
     def _on_states(self, msg: JointState) -> None:
-        stamp = _stamp_ns(msg.header.stamp)
+        stamp = stamp_ns(msg.header.stamp)
         if stamp not in self.states:
             self.states[stamp] = joint_state_to_arrays(msg, self._names)
 
@@ -151,16 +147,12 @@ class ScenarioDriver(Node):
                               float64_multi_array_to_array(msg, len(self._names))))
 
     def _on_reference(self, msg: TwistStamped) -> None:
-        self.references[_stamp_ns(msg.header.stamp)] = twist_stamped_to_array(msg)
+        self.references[stamp_ns(msg.header.stamp)] = twist_stamped_to_array(msg)
 
     def _on_odometry(self, msg: Odometry) -> None:
-        stamp = _stamp_ns(msg.header.stamp)
+        stamp = stamp_ns(msg.header.stamp)
         if stamp not in self.odometry:
             self.odometry[stamp] = odometry_to_arrays(msg)
-
-
-def _stamp_ns(stamp) -> int:
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 def _node_overrides(params_flat: Dict[str, object], lockstep: bool, plant: bool):
@@ -232,7 +224,7 @@ def run_nodes(params: OmniParams, flat: Dict[str, object], scenario: Scenario, *
                 last_progress, last_time = time.monotonic(), driver.sim_time
             elif time.monotonic() - last_progress > STALL_TIMEOUT:
                 raise RuntimeError(f'the run stalled at t = {driver.sim_time:.3f} s')
-        result = _assemble(driver, params, scenario, plant.last_sample, exact=lockstep)
+        result = assemble_record(driver, params, scenario, plant.last_sample, exact=lockstep)
         executor.shutdown()
         return result
     finally:
@@ -241,148 +233,3 @@ def run_nodes(params: OmniParams, flat: Dict[str, object], scenario: Scenario, *
         rclpy.try_shutdown(context=context)
         if recorder is not None:
             recorder.close()
-
-
-def _latest(stamped: Dict[int, object], stamps: List[int], default):
-    """Return, for each stamp, the value of the latest key at or before it."""
-    keys = sorted(stamped)
-    values, index, current = [], 0, default
-    for stamp in stamps:
-        while index < len(keys) and keys[index] <= stamp:
-            current = stamped[keys[index]]
-            index += 1
-        values.append(current)
-    return values
-
-
-def _assemble(driver: ScenarioDriver, params: OmniParams, scenario: Scenario, last_sample, *,
-              exact: bool) -> RunRecord:
-    """
-    Build the record a headless run gives, from the topics: row k is control step k.
-
-    In lockstep every step has its state, command, reference and answer; with ``exact`` a
-    missing one is an error. In real time the nodes run on their own clocks, so each row
-    takes the latest message at or before its time.
-    """
-    period = 1.0 / params.controller.rate_hz
-    steps = int(round(scenario.duration * params.controller.rate_hz))
-    # The plant stamps step k with seconds_to_time(k T): the same conversion, or the keys of a
-    # rate whose period is no whole number of nanoseconds drift apart.
-    stamps = [_stamp_ns(seconds_to_time(k * period)) for k in range(steps + 1)]
-    if exact:
-        missing = [s for s in stamps[1:] if s not in driver.odometry or s not in driver.states]
-        if missing or len(driver.currents) < steps:
-            raise RuntimeError(f'the run lost messages: {len(missing)} states, '
-                               f'{steps - len(driver.currents)} current commands')
-    count = params.robot.wheel_count
-    zero_state = (np.zeros(count), np.zeros(count), np.zeros(count))
-    states = _latest(driver.states, stamps[1:], zero_state)
-    odometry = _latest(driver.odometry, stamps[1:], (np.zeros(3), np.zeros(3)))
-    answers: Dict[int, np.ndarray] = {}
-    for stamp, value in driver.currents:
-        answers.setdefault(stamp, value)
-    currents = np.array(_latest(answers, stamps[:-1], np.zeros(count)))
-    limit = params.motor.max_current
-    applied = np.array([state[2] for state in states])
-    speeds = np.array([state[1] for state in states])
-    # Saturated: scaled to the current limit by the controller, or voltage-limited (the driver
-    # applied less than the command it answered; only in lockstep is that pairing known).
-    saturated = np.max(np.abs(currents), axis=1) >= limit * (1 - 1e-12)
-    if exact:
-        saturated |= np.max(np.abs(applied - np.clip(currents, -limit, limit)), axis=1) > 1e-9
-    model = OmniModel(params)
-    return RunRecord(
-        scenario=scenario.name, mode=params.controller.mode, period=period,
-        time=np.array(stamps[:-1]) * 1e-9,
-        command=np.array(_latest(driver.commands, stamps[:-1], (0.0, 0.0, 0.0)), dtype=float),
-        reference=np.array(_latest(driver.references, stamps[:-1], np.zeros(3))),
-        twist=np.array([value[1] for value in odometry]),
-        pose=np.array([value[0] for value in odometry]),
-        currents=currents, applied_currents=applied, wheel_speeds=speeds,
-        saturated=saturated,
-        null_space_speed=np.linalg.norm(speeds @ model.null_projector.T, axis=1),
-        copper_loss=float(last_sample.copper_loss),
-        electrical_energy=float(last_sample.electrical_energy), max_current=limit)
-
-
-def _command_run(arguments: argparse.Namespace) -> int:
-    check_output('--plot', arguments.plot, '.png')
-    check_output('--record', arguments.record, '.mcap')
-    try:
-        scenario = get_scenario(arguments.scenario, seed=arguments.seed)
-    except ScenarioError as error:
-        raise ConfigError('--scenario', str(error)) from None
-    # Each node reads /** and its own block, as with --params-file.
-    flat, params = load_config(arguments.config,
-                               {'controller.mode': arguments.mode} if arguments.mode else None,
-                               node_name='omni_controller')
-    plant_flat, plant_params = load_config(arguments.plant_config or arguments.config,
-                                           node_name='omni_plant')
-    try:
-        require_control_steps(scenario, params.controller.rate_hz)
-    except ScenarioError as error:
-        raise ConfigError('--scenario', str(error)) from None
-    if not arguments.realtime and plant_params.plant.rate_hz != params.controller.rate_hz:
-        # In lockstep the plant takes one step per command.
-        raise ConfigError('plant.rate_hz', 'must equal controller.rate_hz '
-                          f'({params.controller.rate_hz:g} Hz) in a lockstep run; --realtime '
-                          'runs them at different rates', plant_params.plant.rate_hz)
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    domain = run_domain(arguments.domain_id)
-    started = time.monotonic()
-    try:
-        record = run_nodes(params, flat, scenario, realtime=arguments.realtime,
-                           plant_flat=plant_flat, record=arguments.record, domain_id=domain)
-    except RuntimeError as error:   # the run stalled or lost messages
-        print(f'ssl_omni run: error: {error}', file=sys.stderr)
-        return 1
-    elapsed = time.monotonic() - started
-    report = analyse(record, scenario)
-    if arguments.json:
-        json.dump(report.as_dict(), sys.stdout)
-        sys.stdout.write('\n')
-    else:
-        print(format_report(report))
-        print(f'  ({"real time" if arguments.realtime else "lockstep over DDS"} in ROS '
-              f'domain {domain}: {elapsed:.1f} s wall for '
-              f'{scenario.duration:g} s simulated)')
-    if arguments.plot:
-        from ssl_omni_sim.studies.plots import plot_run
-        plot_run(record, scenario, arguments.plot, title=f'{arguments.config}: {scenario.name}, '
-                 f'{record.mode}')
-        print(f'  plot: {arguments.plot}', file=sys.stderr)
-    if arguments.record:
-        print(f'  recording: {arguments.record}', file=sys.stderr)
-    return 0
-
-
-def add_parser(commands) -> None:
-    """Register ``ssl_omni run``."""
-    parser = commands.add_parser(
-        'run', help='run the controller and plant nodes in closed loop over DDS')
-    parser.add_argument('--config', required=True, metavar='FILE', help='ROS 2 params file')
-    parser.add_argument('--scenario', default='step', metavar='NAME',
-                        help='step, square, circle, spin_drive, random, or a .yaml file')
-    parser.add_argument('--seed', type=int, default=0, help='seed of the random scenario')
-    parser.add_argument('--mode', choices=('lqr', 'siso'), help='override controller.mode')
-    parser.add_argument('--plant-config', metavar='FILE',
-                        help='other robot values for the plant (robustness to model error)')
-    parser.add_argument('--plot', metavar='PNG', help='write a plot of the run')
-    parser.add_argument('--record', metavar='MCAP', help='record every topic to an MCAP file')
-    parser.add_argument('--realtime', action='store_true',
-                        help='pace to the wall clock instead of lockstep')
-    parser.add_argument('--json', action='store_true', help='print the report as JSON')
-    parser.add_argument('--domain-id', type=_domain_id, metavar='N',
-                        help='ROS domain of the run (default: one of its own, so that no '
-                        'other node hears it)')
-    parser.set_defaults(handler=_command_run)
-
-
-def _domain_id(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if not 0 <= value <= 232:
-        raise argparse.ArgumentTypeError(f'must be a ROS domain id in [0, 232] (got {text!r})')
-    return value

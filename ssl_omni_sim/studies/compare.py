@@ -1,5 +1,5 @@
 """
-``ssl_omni compare``: the SISO-versus-MIMO study that the report's §6 recommends.
+The SISO-versus-MIMO study that the report's §6 recommends, which ``ssl_omni compare`` runs.
 
 Three wheel-speed loops on the same robot, with designed gains (hand-set
 ``controller.siso.kp``/``ki`` of the file are ignored):
@@ -23,7 +23,7 @@ period (as on the robot's own board), so the LQR is designed for
 ``--lqr-delay-steps`` sets it).
 
 The figures of each run are those of :func:`ssl_omni_sim.studies.report.analyse` (see
-:data:`ssl_omni_sim.studies.sweep.CLOSED_LOOP_COLUMNS`); over the scenario set they are
+:data:`ssl_omni_sim.studies.engine.CLOSED_LOOP_COLUMNS`); over the scenario set they are
 aggregated as the RMS over all samples (duration-weighted). The recommendation compares the
 aggregate ``|[v, v_n, l*omega]|`` error of inertia-corrected SISO and LQR: a gap under
 :data:`GAP_THRESHOLD` means corrected SISO is enough. With ``--vary NAME=LO:HI`` the study is
@@ -31,24 +31,19 @@ repeated over the range to show how the gap follows the coupling figures of
 :mod:`ssl_omni_control.model.coupling`.
 """
 
-import argparse
 from dataclasses import dataclass
-import json
 import math
-import os
-import sys
 import textwrap
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 from ssl_omni_control.model.coupling import coupling_figures, CouplingFigures
 from ssl_omni_control.model.dynamics import OmniModel
-from ssl_omni_sim.cli.args import integer_at_least
-from ssl_omni_sim.studies.config import load_config, STUDY_SCHEMA
-from ssl_omni_sim.studies.scenarios import get_scenario, Scenario
-from ssl_omni_sim.studies.sweep import (check_output, CLOSED_LOOP_COLUMNS, DEFAULT_POINTS,
-                                        describe, evaluate, Outcome, ParamRange, positive_int,
-                                        range_argument, validate, variant_params)
+from ssl_omni_sim.studies.config import STUDY_SCHEMA
+from ssl_omni_sim.studies.engine import (CLOSED_LOOP_COLUMNS, describe, evaluate, Outcome,
+                                         validate, variant_params)
+from ssl_omni_sim.studies.scenarios import Scenario
+from ssl_omni_sim.studies.sweep import DEFAULT_POINTS, ParamRange
 
 #: Below this relative gap between corrected SISO and LQR, corrected SISO is enough.
 GAP_THRESHOLD = 0.10
@@ -642,90 +637,3 @@ def plot_study(path: str, study: Sequence[StudyPoint], scenarios: Mapping[str, S
     bottom = (wrapped.count('\n') + 1.6) * 12.0 / height
     figure.get_layout_engine().set(rect=(0.0, bottom, 1.0, 1.0 - bottom))
     figure.savefig(path, format='png', dpi=DPI)
-
-
-# --- ssl_omni compare -----------------------------------------------------------------------
-
-
-def load_scenarios(names: Sequence[str], seed: Optional[int]) -> Dict[str, Scenario]:
-    """Return the scenarios by the names given (each once); raise ScenarioError if unknown."""
-    if len(set(names)) != len(names):
-        raise ValueError('argument --scenarios: each scenario may be listed once')
-    return {name: get_scenario(name, seed=seed) for name in names}
-
-
-def run_compare_command(arguments: argparse.Namespace) -> int:
-    """Run ``ssl_omni compare``: check everything, run the study, print and plot it."""
-    check_output('--plot', arguments.plot, '.png')
-    if arguments.vary is not None and arguments.vary.step is None and arguments.points < 2:
-        raise ValueError('argument --points: must be at least 2')
-    base, _ = load_config(arguments.config)
-    scenarios = load_scenarios(arguments.scenarios, arguments.seed)
-    setting = Setting(arguments.plant_model, arguments.lqr_delay_steps)
-    plan = plan_study(base, scenarios, conditions=FEEDFORWARD_CHOICES[arguments.feedforward],
-                      setting=setting, vary=arguments.vary, points=arguments.points,
-                      source=arguments.config)
-    # Imported here: only the command line shows a progress bar.
-    from tqdm import tqdm
-
-    with tqdm(total=len(plan.tasks), desc='compare', unit='run', file=sys.stderr,
-              disable=arguments.quiet, dynamic_ncols=True, mininterval=0.5) as bar:
-        study = run_study(plan, jobs=arguments.jobs, progress=bar.update)
-    coupling = coupling_summary(study[0].coupling)
-    recommendation = recommend(study[0].summary, coupling,
-                               [scenario.name for scenario in scenarios.values()])
-    if arguments.plot:
-        plot_study(arguments.plot, study, scenarios, recommendation, vary=arguments.vary,
-                   title=f'ssl_omni compare {os.path.basename(arguments.config)}: '
-                         f'plant.model {setting.plant_model}, LQR delay_steps '
-                         f'{setting.lqr_delay_steps}, designed gains')
-    if arguments.json:
-        json.dump(study_json(study, scenarios, recommendation, config=arguments.config,
-                             setting=setting, vary=arguments.vary, plot=arguments.plot),
-                  sys.stdout)
-        sys.stdout.write('\n')
-    else:
-        print(format_study(study, scenarios, recommendation, config=arguments.config,
-                           setting=setting_text(setting, base), vary=arguments.vary))
-        if arguments.plot:
-            print(f'plot: {arguments.plot}')
-    return 0
-
-
-def add_parser(commands) -> argparse.ArgumentParser:
-    """Register ``ssl_omni compare`` in the subparsers ``commands`` of ``ssl_omni``."""
-    parser = commands.add_parser(
-        'compare', help='SISO (motor-only, inertia-corrected) against LQR: the study of §6',
-        description='Runs SISO with motor-only inertia, inertia-corrected SISO and LQR over '
-                    'the scenarios on a rigid-body plant, with the feedforward off (the loop '
-                    'alone) and on; prints one table, the coupling figures and a '
-                    'recommendation.')
-    parser.add_argument('--config', required=True, metavar='FILE', help='ROS 2 params file')
-    parser.add_argument('--scenarios', nargs='+', default=list(DEFAULT_SCENARIOS),
-                        metavar='NAME', help='built-in scenarios or .yaml files (default: '
-                                             + ' '.join(DEFAULT_SCENARIOS) + ')')
-    parser.add_argument('--seed', type=int, default=None, metavar='N',
-                        help='seed of the random scenario (default 0)')
-    parser.add_argument('--feedforward', choices=tuple(FEEDFORWARD_CHOICES), default='both',
-                        help='run with the feedforward off (the loop alone), on (deployed) '
-                             'or both (default)')
-    parser.add_argument('--plant-model', choices=('rigid_body', 'seed'),
-                        default=DEFAULT_PLANT_MODEL,
-                        help="plant of the study (default rigid_body: not the controllers' "
-                             'model)')
-    parser.add_argument('--lqr-delay-steps', type=integer_at_least(0),
-                        default=DEFAULT_LQR_DELAY_STEPS, metavar='N',
-                        help='loop delay the LQR is designed for (default '
-                             f'{DEFAULT_LQR_DELAY_STEPS}: the lockstep loop closes within one '
-                             'period)')
-    parser.add_argument('--vary', type=range_argument, metavar='NAME=LO:HI[:STEP]',
-                        help='repeat the study over a range of one numeric parameter')
-    parser.add_argument('--points', type=positive_int, default=DEFAULT_POINTS, metavar='N',
-                        help=f'values of --vary without a step (default {DEFAULT_POINTS})')
-    parser.add_argument('--plot', metavar='OUT.png', help='write the plot there')
-    parser.add_argument('--json', action='store_true', help='print one JSON object')
-    parser.add_argument('--jobs', type=positive_int, default=os.cpu_count() or 1, metavar='N',
-                        help='worker processes (default: every core, %(default)s)')
-    parser.add_argument('--quiet', action='store_true', help='no progress bar')
-    parser.set_defaults(handler=run_compare_command)
-    return parser

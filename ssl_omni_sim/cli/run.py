@@ -1,0 +1,105 @@
+"""
+``ssl_omni run``: the controller and plant nodes in closed loop over DDS, with a report.
+
+Checks the arguments and both nodes' configurations (each node reads ``/**`` and its own
+block of the file, as with ``--params-file``) before anything starts, runs
+:func:`ssl_omni_sim.ros.run.run_nodes` in a ROS domain of its own and prints the report of
+:func:`ssl_omni_sim.studies.report.analyse` (or its JSON), with an optional plot and MCAP
+recording. A run that stalls or loses messages ends with exit code 1.
+"""
+
+import argparse
+import json
+import os
+import sys
+import time
+
+from ssl_omni_control.model.schema import ConfigError
+from ssl_omni_sim.cli.args import check_output
+from ssl_omni_sim.ros.run import run_domain, run_nodes
+from ssl_omni_sim.studies.config import load_config
+from ssl_omni_sim.studies.report import analyse, format_report
+from ssl_omni_sim.studies.scenarios import get_scenario, require_control_steps, ScenarioError
+
+
+def _command_run(arguments: argparse.Namespace) -> int:
+    check_output('--plot', arguments.plot, '.png')
+    check_output('--record', arguments.record, '.mcap')
+    try:
+        scenario = get_scenario(arguments.scenario, seed=arguments.seed)
+    except ScenarioError as error:
+        raise ConfigError('--scenario', str(error)) from None
+    # Each node reads /** and its own block, as with --params-file.
+    flat, params = load_config(arguments.config,
+                               {'controller.mode': arguments.mode} if arguments.mode else None,
+                               node_name='omni_controller')
+    plant_flat, plant_params = load_config(arguments.plant_config or arguments.config,
+                                           node_name='omni_plant')
+    try:
+        require_control_steps(scenario, params.controller.rate_hz)
+    except ScenarioError as error:
+        raise ConfigError('--scenario', str(error)) from None
+    if not arguments.realtime and plant_params.plant.rate_hz != params.controller.rate_hz:
+        # In lockstep the plant takes one step per command.
+        raise ConfigError('plant.rate_hz', 'must equal controller.rate_hz '
+                          f'({params.controller.rate_hz:g} Hz) in a lockstep run; --realtime '
+                          'runs them at different rates', plant_params.plant.rate_hz)
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    domain = run_domain(arguments.domain_id)
+    started = time.monotonic()
+    try:
+        record = run_nodes(params, flat, scenario, realtime=arguments.realtime,
+                           plant_flat=plant_flat, record=arguments.record, domain_id=domain)
+    except RuntimeError as error:   # the run stalled or lost messages
+        print(f'ssl_omni run: error: {error}', file=sys.stderr)
+        return 1
+    elapsed = time.monotonic() - started
+    report = analyse(record, scenario)
+    if arguments.json:
+        json.dump(report.as_dict(), sys.stdout)
+        sys.stdout.write('\n')
+    else:
+        print(format_report(report))
+        print(f'  ({"real time" if arguments.realtime else "lockstep over DDS"} in ROS '
+              f'domain {domain}: {elapsed:.1f} s wall for '
+              f'{scenario.duration:g} s simulated)')
+    if arguments.plot:
+        from ssl_omni_sim.studies.plots import plot_run
+        plot_run(record, scenario, arguments.plot, title=f'{arguments.config}: {scenario.name}, '
+                 f'{record.mode}')
+        print(f'  plot: {arguments.plot}', file=sys.stderr)
+    if arguments.record:
+        print(f'  recording: {arguments.record}', file=sys.stderr)
+    return 0
+
+
+def add_parser(commands) -> None:
+    """Register ``ssl_omni run``."""
+    parser = commands.add_parser(
+        'run', help='run the controller and plant nodes in closed loop over DDS')
+    parser.add_argument('--config', required=True, metavar='FILE', help='ROS 2 params file')
+    parser.add_argument('--scenario', default='step', metavar='NAME',
+                        help='step, square, circle, spin_drive, random, or a .yaml file')
+    parser.add_argument('--seed', type=int, default=0, help='seed of the random scenario')
+    parser.add_argument('--mode', choices=('lqr', 'siso'), help='override controller.mode')
+    parser.add_argument('--plant-config', metavar='FILE',
+                        help='other robot values for the plant (robustness to model error)')
+    parser.add_argument('--plot', metavar='PNG', help='write a plot of the run')
+    parser.add_argument('--record', metavar='MCAP', help='record every topic to an MCAP file')
+    parser.add_argument('--realtime', action='store_true',
+                        help='pace to the wall clock instead of lockstep')
+    parser.add_argument('--json', action='store_true', help='print the report as JSON')
+    parser.add_argument('--domain-id', type=_domain_id, metavar='N',
+                        help='ROS domain of the run (default: one of its own, so that no '
+                        'other node hears it)')
+    parser.set_defaults(handler=_command_run)
+
+
+def _domain_id(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 232:
+        raise argparse.ArgumentTypeError(f'must be a ROS domain id in [0, 232] (got {text!r})')
+    return value

@@ -1,0 +1,323 @@
+"""
+The engine of the studies: closed-loop runs of configuration variants in worker processes.
+
+A task is ``(overrides, scenario key)``: the base configuration (a flat mapping of dotted
+names) with some parameters set, validated by :func:`variant_params`, and one scenario. Its
+run is :func:`~ssl_omni_sim.studies.lockstep.run_lockstep`, the controller and plant of the
+configuration as the nodes run them, and its figures are :func:`run_figures` of the tracking
+report of :func:`~ssl_omni_sim.studies.report.analyse` (:data:`CLOSED_LOOP_COLUMNS`), with
+optionally the envelope of :mod:`ssl_omni_control.model.envelope`
+(:func:`envelope_figures`, :data:`ENVELOPE_COLUMNS`). :func:`evaluate` runs the tasks of
+``ssl_omni sweep`` (:mod:`ssl_omni_sim.studies.sweep`) and ``ssl_omni compare``
+(:mod:`ssl_omni_sim.studies.compare`).
+
+Runs are spread over worker processes, chunks of tasks at a time. The workers fork from a
+server that imports this module (numpy, scipy, the model, controller and plant; nothing of
+ROS), with one BLAS thread each: the matrices are 4x4 to 8x8, where more BLAS threads only
+fight the workers for the cores. Every run is deterministic, so the outcomes do not depend on
+the number of workers.
+"""
+
+from contextlib import contextmanager
+from dataclasses import dataclass
+import math
+import multiprocessing
+import os
+import sys
+from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Sequence, Tuple
+
+import numpy as np
+from ssl_omni_control.model.envelope import compute_envelope
+from ssl_omni_control.model.schema import ConfigError, OmniParams
+from ssl_omni_sim.studies.config import params_from_flat
+from ssl_omni_sim.studies.lockstep import run_lockstep
+from ssl_omni_sim.studies.report import analyse, RunReport
+from ssl_omni_sim.studies.scenarios import require_control_steps, Scenario, ScenarioError
+
+#: This module's name: what the fork server of the workers imports.
+WORKER_MODULE = 'ssl_omni_sim.studies.engine'
+#: Modules of ROS 2 (top-level packages, and this package's ROS edge) that a worker process
+#: must never have imported.
+ROS_MODULES = ('rclpy', 'rcl_interfaces', 'rosidl_runtime_py', 'rosidl_parser', 'rpyutils',
+               'builtin_interfaces', 'std_msgs', 'geometry_msgs', 'sensor_msgs', 'nav_msgs',
+               'msg_adapters', 'ssl_omni_control.ros', 'ssl_omni_sim.ros')
+#: Environment variables that set the thread count of the BLAS libraries numpy may use.
+BLAS_THREAD_VARIABLES = ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS')
+#: Largest number of tasks one worker takes at a time.
+MAX_CHUNK = 16
+#: Directions of the envelope of each variant: every 15 degrees.
+ENVELOPE_DIRECTIONS = 24
+
+#: Closed-loop figures of a run: (column, description); the column ends with its unit.
+CLOSED_LOOP_COLUMNS = (
+    ('rms_error_v_mps', 'RMS error v [m/s]'),
+    ('rms_error_vn_mps', 'RMS error v_n [m/s]'),
+    ('rms_error_omega_radps', 'RMS error omega [rad/s]'),
+    ('rms_error_combined_mps', 'RMS |[v, v_n, l*omega]| error [m/s]'),
+    ('peak_error_v_mps', 'peak error v [m/s]'),
+    ('peak_error_vn_mps', 'peak error v_n [m/s]'),
+    ('peak_error_omega_radps', 'peak error omega [rad/s]'),
+    ('settling_time_v_s', 'settling time v, worst step [s]'),
+    ('settling_time_vn_s', 'settling time v_n, worst step [s]'),
+    ('settling_time_omega_s', 'settling time omega, worst step [s]'),
+    ('peak_current_A', 'peak current, worst wheel [A]'),
+    ('rms_current_A', 'RMS current, worst wheel [A]'),
+    ('copper_loss_J', 'copper loss [J]'),
+    ('saturated_fraction', 'saturated fraction of the time [1]'),
+    ('null_space_rms_radps', 'RMS null-space speed |P w| [rad/s]'),
+    ('final_position_error_m', 'final position error [m]'),
+    ('final_heading_error_rad', 'final heading error [rad]'),
+)
+#: Envelope figures of a variant: (column, description).
+ENVELOPE_COLUMNS = (
+    ('accel_forward_mps2', 'largest acceleration forward, motors [m/s^2]'),
+    ('accel_left_mps2', 'largest acceleration left, motors [m/s^2]'),
+    ('accel_min_mps2', 'largest acceleration in the worst direction, motors [m/s^2]'),
+    ('floor_accel_forward_mps2', 'largest acceleration forward, motors and floor [m/s^2]'),
+    ('floor_accel_min_mps2', 'worst direction, motors and floor [m/s^2]'),
+    ('angular_accel_radps2', 'largest angular acceleration, motors [rad/s^2]'),
+    ('floor_angular_accel_radps2', 'largest angular acceleration, motors and floor [rad/s^2]'),
+    ('top_speed_forward_mps', 'top speed forward [m/s]'),
+    ('top_speed_min_mps', 'top speed in the worst direction [m/s]'),
+    ('top_angular_speed_radps', 'top spin [rad/s]'),
+)
+
+#: (overrides, scenario key): one run; overrides are (dotted name, value) pairs.
+Task = Tuple[Tuple[Tuple[str, Any], ...], str]
+
+
+# --- variants and their validation ---------------------------------------------------------
+
+
+def variant_params(base: Mapping[str, Any], overrides: Sequence[Tuple[str, Any]]) -> OmniParams:
+    """
+    Return the validated parameters of ``base`` with ``overrides``, as a run would use them.
+
+    Raises
+    ------
+    ConfigError
+        For an invalid configuration, or a plant rate that is not a whole multiple of the
+        control rate (the lockstep runner needs one).
+
+    """
+    flat = dict(base)
+    flat.update(overrides)
+    params = params_from_flat(flat)
+    ratio = params.plant.rate_hz / params.controller.rate_hz
+    if round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-9:
+        raise ConfigError('plant.rate_hz', 'must be a whole multiple of controller.rate_hz '
+                          f'({params.controller.rate_hz:g})', params.plant.rate_hz)
+    return params
+
+
+def describe(overrides: Sequence[Tuple[str, Any]]) -> str:
+    """Return ``name=value, ...`` of a variant."""
+    return ', '.join(f'{name}={value:g}' if isinstance(value, (int, float)) else
+                     f'{name}={value}' for name, value in overrides)
+
+
+def validate(base: Mapping[str, Any], variants: Sequence[Sequence[Tuple[str, Any]]],
+             source: str = '', *, scenarios: Sequence[Scenario] = ()) -> None:
+    """
+    Check every variant before any run; raise ValueError naming the first invalid one.
+
+    A variant is invalid when :func:`variant_params` refuses it, or when one of
+    ``scenarios`` lasts less than one of its control periods (the run would be empty).
+    """
+    for overrides in dict.fromkeys(tuple(item) for item in variants):
+        try:
+            params = variant_params(base, overrides)
+            for scenario in scenarios:
+                require_control_steps(scenario, params.controller.rate_hz)
+        except (ConfigError, ScenarioError) as error:
+            where = f'{source}: ' if source else ''
+            raise ValueError(f'{where}variant {describe(overrides) or "(the file)"}: '
+                             f'{error}') from None
+
+
+# --- figures -------------------------------------------------------------------------------
+
+
+def _worst_settling(report: RunReport, axis: str) -> float:
+    """Return the worst settling time of ``axis``: nan without a step, inf if one never settles."""
+    times = [step.settling_time for step in report.steps if step.axis == axis]
+    if not times:
+        return math.nan
+    if any(math.isnan(value) for value in times):
+        return math.inf
+    return float(max(times))
+
+
+def run_figures(report: RunReport, wheel_distance: float) -> Dict[str, float]:
+    """
+    Return the closed-loop figures of :data:`CLOSED_LOOP_COLUMNS` of one run.
+
+    ``rms_error_combined_mps`` puts the three axes in one unit: the RMS of
+    ``|[e_v, e_vn, l e_omega]|`` with ``l`` the mean wheel distance (a rotation error moves
+    the wheels at ``l e_omega``). A settling time is nan when the scenario has no step on
+    that axis and inf when a step does not settle within its segment.
+    """
+    rms_v, rms_vn, rms_omega = report.rms_error
+    peak_v, peak_vn, peak_omega = report.peak_error
+    return {
+        'rms_error_v_mps': rms_v,
+        'rms_error_vn_mps': rms_vn,
+        'rms_error_omega_radps': rms_omega,
+        'rms_error_combined_mps': math.sqrt(rms_v ** 2 + rms_vn ** 2
+                                            + (wheel_distance * rms_omega) ** 2),
+        'peak_error_v_mps': peak_v,
+        'peak_error_vn_mps': peak_vn,
+        'peak_error_omega_radps': peak_omega,
+        'settling_time_v_s': _worst_settling(report, 'v'),
+        'settling_time_vn_s': _worst_settling(report, 'v_n'),
+        'settling_time_omega_s': _worst_settling(report, 'omega'),
+        'peak_current_A': max(report.peak_current),
+        'rms_current_A': max(report.rms_current),
+        'copper_loss_J': report.copper_loss,
+        'saturated_fraction': report.saturated_fraction,
+        'null_space_rms_radps': report.null_space_rms,
+        'final_position_error_m': report.final_position_error,
+        'final_heading_error_rad': report.final_heading_error,
+    }
+
+
+def envelope_figures(params: OmniParams, mu: float) -> Dict[str, float]:
+    """Return the figures of :data:`ENVELOPE_COLUMNS` (every 15 degrees, floor at ``mu``)."""
+    envelope = compute_envelope(params, mu=mu, directions=ENVELOPE_DIRECTIONS)
+    left = ENVELOPE_DIRECTIONS // 4
+    return {
+        'accel_forward_mps2': float(envelope.max_acceleration[0]),
+        'accel_left_mps2': float(envelope.max_acceleration[left]),
+        'accel_min_mps2': float(np.min(envelope.max_acceleration)),
+        'floor_accel_forward_mps2': float(envelope.floor_limited_acceleration[0]),
+        'floor_accel_min_mps2': float(np.min(envelope.floor_limited_acceleration)),
+        'angular_accel_radps2': envelope.max_angular_acceleration,
+        'floor_angular_accel_radps2': envelope.floor_limited_angular_acceleration,
+        'top_speed_forward_mps': float(envelope.top_speed[0]),
+        'top_speed_min_mps': float(np.min(envelope.top_speed)),
+        'top_angular_speed_radps': envelope.top_angular_speed,
+    }
+
+
+# --- worker processes ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What one task gave: its report and figures, or the error that stopped it."""
+
+    index: int
+    report: Optional[RunReport]
+    figures: Dict[str, float]
+    error: str = ''
+
+
+class _Worker:
+    """The state of one worker process: the base configuration and the scenarios."""
+
+    def __init__(self, base: Mapping[str, Any], scenarios: Mapping[str, Scenario],
+                 mu: Optional[float]):
+        self.base = dict(base)
+        self.scenarios = dict(scenarios)
+        self.mu = mu
+
+    def run(self, index: int, task: Task) -> Outcome:
+        overrides, key = task
+        try:
+            params = variant_params(self.base, overrides)
+            scenario = self.scenarios[key]
+            require_control_steps(scenario, params.controller.rate_hz)
+            report = analyse(run_lockstep(params, scenario), scenario)
+            figures = run_figures(report, float(np.mean(params.robot.wheel_distances)))
+            if self.mu is not None:
+                figures.update(envelope_figures(params, self.mu))
+        except (ValueError, RuntimeError, ArithmeticError) as error:
+            return Outcome(index, None, {}, f'{error.__class__.__name__}: {error}')
+        return Outcome(index, report, figures)
+
+
+_WORKER: Optional[_Worker] = None
+
+
+def _start_worker(base, scenarios, mu) -> None:
+    global _WORKER
+    _WORKER = _Worker(base, scenarios, mu)
+
+
+def _run_chunk(chunk: Sequence[Tuple[int, Task]]) -> List[Outcome]:
+    return [_WORKER.run(index, task) for index, task in chunk]
+
+
+def loaded_ros_modules() -> List[str]:
+    """Return the modules of :data:`ROS_MODULES` this process has imported (none, in a worker)."""
+    return sorted(name for name in sys.modules
+                  if any(name == ros or name.startswith(ros + '.') for ros in ROS_MODULES))
+
+
+@contextmanager
+def _one_blas_thread() -> Iterator[None]:
+    """Set the BLAS thread variables to 1 (unless set) while the fork server starts."""
+    saved = {name: os.environ.get(name) for name in BLAS_THREAD_VARIABLES}
+    for name, value in saved.items():
+        if value is None:
+            os.environ[name] = '1'
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+
+
+@contextmanager
+def worker_pool(jobs: int, base: Mapping[str, Any], scenarios: Mapping[str, Scenario],
+                mu: Optional[float] = None):
+    """
+    Yield a pool of ``jobs`` worker processes, each holding ``base`` and ``scenarios``.
+
+    The workers fork from a server process that imports only this module (and what it
+    imports): no ROS, whatever the calling process has loaded. They are ended on exit.
+    """
+    context = multiprocessing.get_context('forkserver')
+    context.set_forkserver_preload([WORKER_MODULE])
+    with _one_blas_thread():
+        pool = context.Pool(jobs, initializer=_start_worker,
+                            initargs=(dict(base), dict(scenarios), mu))
+    try:
+        yield pool
+    finally:
+        pool.terminate()
+        pool.join()
+
+
+def chunks_of(tasks: Sequence[Task], workers: int) -> List[List[Tuple[int, Task]]]:
+    """Split ``tasks`` into chunks: about four per worker, at most :data:`MAX_CHUNK` each."""
+    size = max(1, min(MAX_CHUNK, math.ceil(len(tasks) / (4 * workers))))
+    numbered = list(enumerate(tasks))
+    return [numbered[start:start + size] for start in range(0, len(numbered), size)]
+
+
+def evaluate(base: Mapping[str, Any], scenarios: Mapping[str, Scenario],
+             tasks: Sequence[Task], *, jobs: Optional[int] = None, mu: Optional[float] = None,
+             progress: Optional[Callable[[int], None]] = None) -> List[Outcome]:
+    """
+    Run every task in worker processes; return the outcomes in the order of ``tasks``.
+
+    Each task is ``(overrides, scenario key)``:
+    :func:`~ssl_omni_sim.studies.lockstep.run_lockstep` and
+    :func:`~ssl_omni_sim.studies.report.analyse` of that scenario on ``base`` with the
+    overrides (and, with ``mu``, the envelope). ``progress(count)`` is called as chunks finish.
+    """
+    if not tasks:
+        return []
+    jobs = jobs or os.cpu_count() or 1
+    workers = max(1, min(jobs, len(tasks)))
+    chunks = chunks_of(tasks, workers)
+    outcomes: List[Outcome] = []
+    with worker_pool(min(workers, len(chunks)), base, scenarios, mu) as pool:
+        for done in pool.imap_unordered(_run_chunk, chunks):
+            outcomes.extend(done)
+            if progress is not None:
+                progress(len(done))
+    outcomes.sort(key=lambda outcome: outcome.index)
+    return outcomes
