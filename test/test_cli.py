@@ -6,14 +6,13 @@ import os
 import subprocess
 import sys
 
+from conftest import ASYMMETRIC_CONFIG, REPORT_CONFIG
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
 from scipy.linalg import expm
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
-REPORT_CONFIG = os.path.join(ROOT, 'config', 'itandroids_ss.yaml')
-ASYMMETRIC_CONFIG = os.path.join(ROOT, 'config', 'ssl_asymmetric.yaml')
 MODEL_KEYS = ('M', 'M_pinv', 'H_r', 'H_j', 'C_j', 'k_j', 'J_eq', 'B_eq', 'I_d_prime', 'H_v',
               'C_v', 'k_v', 'A_current', 'B_current', 'A_voltage', 'B_voltage', 'coupling')
 DISCRETE_KEYS = ('A_d_current', 'B_d_current', 'A_d_voltage', 'B_d_voltage')

@@ -9,10 +9,9 @@ robot that translates at 1 m/s in odom while spinning keeps a constant world-fra
 
 import math
 
-from model_fixtures import default_flat
+from conftest import make_params
 import numpy as np
 import pytest
-from ssl_omni_sim.studies.config import params_from_flat
 from ssl_omni_sim.studies.lockstep import run_lockstep
 from ssl_omni_sim.studies.report import analyse
 from ssl_omni_sim.studies.scenarios import get_scenario, Scenario
@@ -23,7 +22,7 @@ ANGULAR_ACCELERATION = 40.0
 
 
 def _params(layout, **overrides):
-    return params_from_flat(default_flat(**LAYOUTS[layout], **overrides))
+    return make_params(**LAYOUTS[layout], **overrides)
 
 
 def _ramp_time(step):

@@ -6,8 +6,8 @@ Closed-loop runs with the plant core are in test_closed_loop.py.
 
 import math
 
+from conftest import default_flat, make_params
 import control
-from model_fixtures import default_flat
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
@@ -29,7 +29,7 @@ PERIOD = 1e-3
 
 def make(**overrides):
     """Return (params, model) of the defaults with dotted-name overrides."""
-    params = params_from_flat(default_flat(**overrides))
+    params = make_params(**overrides)
     return params, OmniModel(params)
 
 
@@ -290,7 +290,7 @@ def test_a_supply_voltage_retune_moves_the_wheel_speed_limit():
     params, model = make()
     controller = OmniController(params, model=model)
     before = controller.setup.limits.max_wheel_speed
-    sagged = params_from_flat(default_flat(**{'motor.supply_voltage': 12.0}))
+    sagged = make_params(**{'motor.supply_voltage': 12.0})
     controller.apply(prepare_setup(sagged, model))
     assert controller.setup.limits.max_wheel_speed == pytest.approx(before / 2.0, rel=1e-12)
     assert before == pytest.approx(0.9 * model.free_speed_limit(), rel=1e-12)
@@ -469,8 +469,8 @@ def test_bad_feedback_rejected(speeds):
 def test_apply_swaps_gains_and_rejects_structure_changes():
     """A retune swaps gains and limits whole; the rate and the robot are read-only."""
     controller, model = _controller()
-    new_params = params_from_flat(default_flat(**{'controller.mode': 'siso',
-                                                  'controller.max_linear_velocity': 1.0}))
+    new_params = make_params(**{'controller.mode': 'siso',
+                                'controller.max_linear_velocity': 1.0})
     setup = prepare_setup(new_params, model)
     controller.apply(setup)
     assert controller.setup.gains.mode == 'siso'
@@ -479,4 +479,4 @@ def test_apply_swaps_gains_and_rejects_structure_changes():
         controller.apply(prepare_setup(params_from_flat(
             default_flat(**{'controller.rate_hz': 500.0})), model))
     with pytest.raises(ValueError, match='read-only'):
-        prepare_setup(params_from_flat(default_flat(**{'robot.mass': 3.0})), model)
+        prepare_setup(make_params(**{'robot.mass': 3.0}), model)

@@ -3,6 +3,7 @@
 import contextlib
 import os
 
+from conftest import REPORT_CONFIG
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Twist, TwistStamped
 import numpy as np
@@ -20,7 +21,6 @@ from std_msgs.msg import Float64MultiArray
 pytestmark = pytest.mark.ros
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
-REPORT_CONFIG = os.path.join(ROOT, 'config', 'itandroids_ss.yaml')
 
 
 class Peer(Node):

@@ -22,8 +22,8 @@ import subprocess
 import sys
 import time
 
+from conftest import default_flat, layout_flat, make_params, REPORT_CONFIG as CONFIG
 from geometry_msgs.msg import Twist, TwistStamped
-from model_fixtures import default_flat, layout_flat
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
@@ -49,7 +49,6 @@ import yaml
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
 BIN = os.path.dirname(sys.executable)
-CONFIG = os.path.join(ROOT, 'config', 'itandroids_ss.yaml')
 SHIPPED = sorted(os.path.join(ROOT, 'config', name)
                  for name in os.listdir(os.path.join(ROOT, 'config')) if name.endswith('.yaml'))
 PERIOD = 1e-3
@@ -186,11 +185,11 @@ def test_layout_condition_figures():
         math.radians(1.0)), rel=1e-3)
     with pytest.raises(ConfigError, match=r'cond\(M, rotation column / mean l\) <= 100 '
                                           r'\(got 114\.6'):
-        params_from_flat(default_flat(**{'robot.wheel_angles_deg': [0.0, 1.0, 180.0, 181.0]}))
+        make_params(**{'robot.wheel_angles_deg': [0.0, 1.0, 180.0, 181.0]})
 
 
 def _report():
-    params = params_from_flat(default_flat())
+    params = make_params()
     return params, OmniModel(params)
 
 
@@ -374,7 +373,7 @@ def test_design_failures_are_refused_with_the_reason(mode, name, value, reason):
 def test_prepare_setup_validates_the_other_mode():
     """Defect 4: in lqr mode a siso value that breaks the siso design is refused too."""
     params, model = _report()
-    broken = params_from_flat(default_flat(**{'controller.siso.damping': 1e308}))
+    broken = make_params(**{'controller.siso.damping': 1e308})
     with pytest.raises(ValueError, match='the siso design fails'):
         prepare_setup(broken, model)
 
@@ -440,9 +439,9 @@ def _next_current(controller, plant, sample):
 
 def _steady(mode):
     """Return (params, controller, plant, sample) after 1 s of tracking TWIST, headless."""
-    params = params_from_flat(default_flat(**{'controller.mode': mode}))
+    params = make_params(**{'controller.mode': mode})
     # Ten times the friction the controller knows: the integrators hold the difference.
-    plant = OmniPlant(params_from_flat(default_flat(**{'wheel.viscous_friction': 5e-4})))
+    plant = OmniPlant(make_params(**{'wheel.viscous_friction': 5e-4}))
     controller = OmniController(params)
     sample = plant.reset()
     for _ in range(1000):
@@ -463,7 +462,7 @@ def test_live_retune_is_bumpless(mode, change):
     # The integrators hold most of the current in steady state (friction).
     held = controller.setup.gains.integral @ controller.integral
     assert np.max(np.abs(held)) > 0.05
-    retuned = params_from_flat(default_flat(**{'controller.mode': mode, **change}))
+    retuned = make_params(**{'controller.mode': mode, **change})
     setup = prepare_setup(retuned, controller.model)
     jump = np.max(np.abs(setup.gains.integral @ controller.integral - held))
     controller.apply(setup)
@@ -476,8 +475,8 @@ def test_live_retune_is_bumpless(mode, change):
 
 def test_switch_to_body_consistent_feedback_drops_the_fighting_current():
     """Defect 6: raw feedback integrates a fighting speed; the switch leaves none standing."""
-    params = params_from_flat(default_flat(**{'controller.mode': 'siso',
-                                              'controller.siso.feedback': 'raw'}))
+    params = make_params(**{'controller.mode': 'siso',
+                            'controller.siso.feedback': 'raw'})
     controller = OmniController(params)
     model = controller.model
     fighting = np.array([1.0, -1.0, 1.0, -1.0])  # null(M^T) of the report's layout
@@ -488,7 +487,7 @@ def test_switch_to_body_consistent_feedback_drops_the_fighting_current():
         controller.step(step * PERIOD)
     integral_current = controller.setup.gains.integral @ controller.integral
     assert np.linalg.norm(model.null_projector @ integral_current) > 0.1
-    switched = params_from_flat(default_flat(**{'controller.mode': 'siso'}))
+    switched = make_params(**{'controller.mode': 'siso'})
     controller.apply(prepare_setup(switched, model))
     for step in range(200, 400):
         controller.set_feedback(2.0 * fighting, step * PERIOD)

@@ -15,8 +15,8 @@ import subprocess
 import sys
 import time
 
+from conftest import ASYMMETRIC_CONFIG, layout_flat, make_params, REPORT_CONFIG
 import matplotlib.image
-from model_fixtures import layout_flat, make_params
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
@@ -29,8 +29,6 @@ from ssl_omni_sim.plant.omni_plant import OmniPlant
 from ssl_omni_sim.studies.config import load_params, params_from_flat
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
-REPORT_CONFIG = os.path.join(ROOT, 'config', 'itandroids_ss.yaml')
-ASYMMETRIC_CONFIG = os.path.join(ROOT, 'config', 'ssl_asymmetric.yaml')
 
 # The defaults of MODEL_NOTES, written out (SI units).
 MASS, INERTIA, RADIUS, DISTANCE = 2.5, 0.008, 0.028, 0.080

@@ -25,8 +25,8 @@ extreme values of every writable parameter. The properties:
 import math
 import warnings
 
+from conftest import default_flat, make_params
 from hypothesis import example, given, HealthCheck, settings, strategies as st
-from model_fixtures import default_flat, make_params
 import numpy as np
 import pytest
 from ssl_omni_control.control.controller import OmniController, prepare_setup

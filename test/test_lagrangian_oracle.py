@@ -16,7 +16,7 @@ the body frame: no rotating-frame formula is assumed.
 import functools
 import math
 
-from model_fixtures import layout_flat
+from conftest import layout_flat
 import numpy as np
 import pytest
 from ssl_omni_control.model.dynamics import body_inertia_matrix, OmniModel, velocity_product_body

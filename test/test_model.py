@@ -7,10 +7,9 @@ the report's printed equations or MODEL_NOTES), numpy's SVD pseudoinverse, pytho
 """
 
 import math
-import os
 
+from conftest import default_flat, layout_flat, LAYOUTS, make_model, make_params, REPORT_CONFIG
 import control
-from model_fixtures import default_flat, layout_flat, LAYOUTS, make_model
 import numpy as np
 import pytest
 import scipy.linalg
@@ -21,7 +20,6 @@ from ssl_omni_control.model.dynamics import OmniModel, velocity_product_body
 from ssl_omni_control.model.kinematics import wheel_matrix_pinv
 from ssl_omni_sim.studies.config import load_params, params_from_flat
 
-REPORT_CONFIG = os.path.join(os.path.dirname(__file__), '..', 'config', 'itandroids_ss.yaml')
 RTOL = 1e-10
 S2 = math.sqrt(2.0) / 2.0
 S4 = math.sqrt(2.0) / 4.0
@@ -84,7 +82,7 @@ def hand_c(twist, mass, offset):
 def test_fixture_defaults_are_the_report_config():
     """model_fixtures.default_flat gives the same robot, motor and wheel as the shipped file."""
     shipped = load_params(REPORT_CONFIG)
-    ours = params_from_flat(default_flat())
+    ours = make_params()
     assert ours.robot == shipped.robot
     assert ours.motor == shipped.motor
     assert ours.wheel == shipped.wheel

@@ -24,6 +24,7 @@ of range and values that make a design fail, and to a valid retune. Properties, 
 import os
 import time
 
+from conftest import REPORT_CONFIG as CONFIG
 from geometry_msgs.msg import Twist
 from hypothesis import given, HealthCheck, Phase, settings, strategies as st
 import numpy as np
@@ -48,7 +49,6 @@ from std_msgs.msg import Float64MultiArray
 pytestmark = pytest.mark.ros
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
-CONFIG = os.path.join(ROOT, 'config', 'itandroids_ss.yaml')
 #: Seconds a SetParameters call may take to be answered (generous: the machine is shared).
 ANSWER_TIMEOUT = 10.0
 #: Seconds the node may take to show it still works after a call.

@@ -1,16 +1,11 @@
 """Every validation branch of the parameter loader, with its message."""
 
 import math
-import os
 
+from conftest import REPORT_CONFIG
 import pytest
-
-
 from ssl_omni_control.model.schema import ConfigError, read_params_file
 from ssl_omni_sim.studies.config import load_params, params_from_flat, STUDY_SCHEMA
-
-CONFIG_DIR = os.path.join(os.path.dirname(__file__), '..', 'config')
-REPORT_CONFIG = os.path.join(CONFIG_DIR, 'itandroids_ss.yaml')
 
 
 @pytest.fixture

@@ -3,6 +3,7 @@
 import os
 import time
 
+from conftest import REPORT_CONFIG
 from nav_msgs.msg import Odometry
 import numpy as np
 from numpy.testing import assert_allclose
@@ -19,7 +20,6 @@ from std_srvs.srv import Trigger
 pytestmark = pytest.mark.ros
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
-REPORT_CONFIG = os.path.join(ROOT, 'config', 'itandroids_ss.yaml')
 
 
 class Peer(Node):

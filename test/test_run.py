@@ -5,13 +5,12 @@ import os
 import subprocess
 import sys
 
+from conftest import make_params, REPORT_CONFIG
 from matplotlib.image import imread
 from mcap_ros2.reader import read_ros2_messages
-from model_fixtures import default_flat
 import numpy as np
 import pytest
 from ssl_omni_sim.ros.run import run_domain
-from ssl_omni_sim.studies.config import params_from_flat
 from ssl_omni_sim.studies.lockstep import run_lockstep
 from ssl_omni_sim.studies.report import analyse
 from ssl_omni_sim.studies.scenarios import load_scenario_file
@@ -19,7 +18,6 @@ from ssl_omni_sim.studies.scenarios import load_scenario_file
 pytestmark = pytest.mark.ros
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
-REPORT_CONFIG = os.path.join(ROOT, 'config', 'itandroids_ss.yaml')
 SCENARIO = """\
 duration: 0.6
 segments:
@@ -51,7 +49,7 @@ def test_report_equals_the_headless_run(runs):
     assert first.returncode == 0, first.stderr
     report = json.loads(first.stdout)
     scenario = load_scenario_file(str(scenario_path))
-    headless = analyse(run_lockstep(params_from_flat(default_flat()), scenario,
+    headless = analyse(run_lockstep(make_params(), scenario,
                                     command_rate_hz=1000.0), scenario).as_dict()
     assert set(report) == set(headless)
     for key in ('rms_error', 'peak_error', 'peak_current', 'rms_current', 'copper_loss',
@@ -163,8 +161,8 @@ def test_plant_block_gives_the_plant_other_robot_values(tmp_path):
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)
     scenario = load_scenario_file(str(scenario_path))
-    heavy = params_from_flat(default_flat(**{'robot.mass': 3.5}))
-    headless = analyse(run_lockstep(params_from_flat(default_flat()), scenario,
+    heavy = make_params(**{'robot.mass': 3.5})
+    headless = analyse(run_lockstep(make_params(), scenario,
                                     plant_params=heavy, command_rate_hz=1000.0),
                        scenario).as_dict()
     np.testing.assert_allclose(report['rms_error'], headless['rms_error'], rtol=1e-9)
@@ -189,8 +187,8 @@ def test_a_rate_whose_period_is_no_whole_nanosecond_count(tmp_path):
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)
     scenario = load_scenario_file(str(scenario_path))
-    params = params_from_flat(default_flat(**{'controller.rate_hz': 1500.0,
-                                              'plant.rate_hz': 1500.0}))
+    params = make_params(**{'controller.rate_hz': 1500.0,
+                            'plant.rate_hz': 1500.0})
     headless = analyse(run_lockstep(params, scenario, command_rate_hz=1500.0),
                        scenario).as_dict()
     np.testing.assert_allclose(report['rms_error'], headless['rms_error'], rtol=1e-9)

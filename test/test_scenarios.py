@@ -9,6 +9,7 @@ A malformed scenario is refused when it is built or loaded, with one line naming
 import math
 import os
 
+from conftest import REPORT_CONFIG
 import pytest
 from ssl_omni_control.model.schema import read_params_file
 from ssl_omni_sim.cli.main import main
@@ -20,7 +21,6 @@ from ssl_omni_sim.studies.scenarios import (load_scenario_file, require_control_
                                             Scenario, ScenarioError)
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
-REPORT_CONFIG = os.path.join(ROOT, 'config', 'itandroids_ss.yaml')
 #: At the 1 kHz of REPORT_CONFIG: round(0.4) = 0 control steps.
 ZERO_STEP_SCENARIO = 'duration: 0.0004\nsegments:\n  - {t: 0.0, twist: [1.0, 0.0, 0.0]}\n'
 

@@ -12,6 +12,7 @@ import os
 import sys
 import time
 
+from conftest import REPORT_CONFIG
 from matplotlib.image import imread
 import numpy as np
 import pytest
@@ -25,7 +26,6 @@ from ssl_omni_sim.studies.report import analyse
 from ssl_omni_sim.studies.scenarios import load_scenario_file
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
-REPORT_CONFIG = os.path.join(ROOT, 'config', 'itandroids_ss.yaml')
 SHORT_SCENARIO = """duration: 0.7
 segments:
   - {t: 0.0, twist: [1.0, 0.0, 0.0]}
