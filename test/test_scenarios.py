@@ -153,7 +153,7 @@ def test_sweep_refuses_a_scenario_too_short_for_a_swept_rate(tmp_path, capsys, m
 def test_a_zero_step_run_in_a_worker_fails_with_the_reason(tmp_path):
     """The worker checks too (ssl_omni compare validates no scenario): a message, no crash."""
     scenario = load_scenario_file(_write(tmp_path, 'tiny.yaml', ZERO_STEP_SCENARIO))
-    worker = engine._Worker(read_params_file(REPORT_CONFIG), {'tiny': scenario}, None)
+    worker = engine.Worker(read_params_file(REPORT_CONFIG), {'tiny': scenario}, None)
     outcome = worker.run(0, ((), 'tiny'))
     assert outcome.report is None and outcome.figures == {}
     assert outcome.error == ("ScenarioError: scenario 'tiny': duration must be at least one "

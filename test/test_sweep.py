@@ -326,7 +326,7 @@ def test_a_failing_variant_gives_nan_figures_and_its_error(scenario_file):
     """A run that raises does not stop the sweep: its row has nan figures and the message."""
     base = read_params_file(REPORT_CONFIG)
     scenario = load_scenario_file(scenario_file)
-    worker = engine._Worker(base, {'short': scenario}, None)
+    worker = engine.Worker(base, {'short': scenario}, None)
     failed = worker.run(0, ((('plant.rate_hz', 1500.0),), 'short'))
     assert failed.report is None and 'whole multiple' in failed.error
     good = worker.run(1, ((('motor.gear_ratio', 3.5),), 'short'))

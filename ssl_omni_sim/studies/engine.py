@@ -212,8 +212,13 @@ class Outcome:
     error: str = ''
 
 
-class _Worker:
-    """The state of one worker process: the base configuration and the scenarios."""
+class Worker:
+    """
+    One worker of the engine: the base configuration and the scenarios, and a task run.
+
+    Each worker process holds one; :meth:`run` evaluates one task and never raises for a
+    variant that fails (its error goes into the :class:`Outcome`).
+    """
 
     def __init__(self, base: Mapping[str, Any], scenarios: Mapping[str, Scenario],
                  mu: Optional[float]):
@@ -222,6 +227,7 @@ class _Worker:
         self.mu = mu
 
     def run(self, index: int, task: Task) -> Outcome:
+        """Return the :class:`Outcome` of ``task`` (overrides, scenario key), numbered ``index``."""
         overrides, key = task
         try:
             params = variant_params(self.base, overrides)
@@ -236,12 +242,12 @@ class _Worker:
         return Outcome(index, report, figures)
 
 
-_WORKER: Optional[_Worker] = None
+_WORKER: Optional[Worker] = None
 
 
 def _start_worker(base, scenarios, mu) -> None:
     global _WORKER
-    _WORKER = _Worker(base, scenarios, mu)
+    _WORKER = Worker(base, scenarios, mu)
 
 
 def _run_chunk(chunk: Sequence[Tuple[int, Task]]) -> List[Outcome]:
