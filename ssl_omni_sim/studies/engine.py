@@ -227,7 +227,7 @@ class Worker:
         self.mu = mu
 
     def run(self, index: int, task: Task) -> Outcome:
-        """Return the :class:`Outcome` of ``task`` (overrides, scenario key), numbered ``index``."""
+        """Return the :class:`Outcome` of ``task`` (overrides, scenario), numbered ``index``."""
         overrides, key = task
         try:
             params = variant_params(self.base, overrides)
