@@ -67,3 +67,36 @@ def test_an_import_against_the_layers_breaks_a_contract(tmp_path, module, statem
     result = lint_imports(tree)
     assert result.returncode != 0
     assert message in ' '.join(result.stdout.split()), result.stdout
+
+
+#: The layers, as README's "Layout" names them.
+LAYERS = ('ssl_omni_sim.cli', 'ssl_omni_sim.ros', 'ssl_omni_sim.studies', 'ssl_omni_sim.plant',
+          'ssl_omni_control.ros', 'ssl_omni_control.control', 'ssl_omni_control.model',
+          'msg_adapters')
+
+
+def readme_arrows() -> set:
+    """Return the (importer, imported) layer pairs the README's arrows block draws."""
+    with open(os.path.join(ROOT, 'README.md'), encoding='utf-8') as file:
+        text = file.read()
+    block = text.split('<!-- layer-arrows -->', 1)[1].split('<!-- /layer-arrows -->', 1)[0]
+    arrows = set()
+    for line in block.splitlines():
+        if '→' in line:
+            importer, imported = line.split('→')
+            arrows.update((importer.strip(), name.strip()) for name in imported.split(','))
+    return arrows
+
+
+def test_the_readme_draws_every_import_between_layers_and_no_other():
+    """Each arrow of the README's layout is a real import, and each real one is drawn."""
+    import grimp
+
+    graph = grimp.build_graph(*PACKAGES)
+    real = {(importer, imported) for importer in LAYERS for imported in LAYERS
+            if importer != imported and graph.direct_import_exists(
+                importer=importer, imported=imported, as_packages=True)}
+    drawn = readme_arrows()
+    assert drawn, 'no arrows found in the README'
+    assert drawn - real == set(), 'drawn but not imported'
+    assert real - drawn == set(), 'imported but not drawn'
