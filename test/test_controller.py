@@ -260,8 +260,18 @@ def _limits(model, **changes):
 def test_linear_velocity_limit_keeps_direction():
     """|[v, v_n]| is clamped by scaling, so the direction of travel is kept."""
     _, model = make()
-    limited = limit_velocity(np.array([3.0, 4.0, 10.0]), _limits(model), model)
+    limits = _limits(model, max_linear_acceleration=1e3)    # no centripetal limit here
+    limited = limit_velocity(np.array([3.0, 4.0, 10.0]), limits, model)
     assert_allclose(limited, [1.2, 1.6, 6.0], rtol=1e-12)
+
+
+def test_centripetal_limit_scales_a_steady_arc():
+    """An arc at 3 m/s and 10 rad/s asks 30 m/s² of the floor: scaled whole to |w||v| = A."""
+    _, model = make()
+    limits = _limits(model, max_linear_velocity=4.0, max_angular_velocity=12.0)
+    limited = limit_velocity(np.array([3.0, 0.0, 10.0]), limits, model)
+    assert_allclose(limited, np.array([3.0, 0.0, 10.0]) * math.sqrt(4.0 / 30.0), rtol=1e-12)
+    assert abs(limited[2]) * np.hypot(*limited[:2]) == pytest.approx(4.0, rel=1e-12)
 
 
 def test_wheel_speed_limit_scales_the_whole_twist():
@@ -269,7 +279,8 @@ def test_wheel_speed_limit_scales_the_whole_twist():
     _, model = make()
     twist = np.array([1.5, 0.5, 5.0])
     limit = 50.0
-    limited = limit_velocity(twist, _limits(model, max_wheel_speed=limit), model)
+    limited = limit_velocity(twist, _limits(model, max_wheel_speed=limit,
+                                            max_linear_acceleration=1e3), model)
     fastest = np.max(np.abs(model.M @ twist)) / 0.028
     assert_allclose(limited, twist * limit / fastest, rtol=1e-12)
     assert np.max(np.abs(model.wheel_speeds(limited))) == pytest.approx(limit, rel=1e-12)
@@ -296,20 +307,49 @@ def test_a_supply_voltage_retune_moves_the_wheel_speed_limit():
     assert before == pytest.approx(0.9 * model.free_speed_limit(), rel=1e-12)
 
 
-def test_acceleration_limit_ramps():
-    """The reference ramps at the linear (by magnitude) and angular acceleration limits."""
+@pytest.mark.parametrize('command,ramp', [((0.6, 0.8, 0.0), (2.4, 3.2, 0.0)),
+                                          ((0.0, 0.0, 6.0), (0.0, 0.0, 30.0))])
+def test_acceleration_limit_ramps(command, ramp):
+    """Without turning, the reference ramps at the linear (by magnitude) or angular limit."""
     _, model = make()
     shaper = ReferenceShaper(model, _limits(model))
-    command = np.array([0.6, 0.8, 6.0])
+    command = np.array(command)
     for _ in range(100):
         sample = shaper.step(command, PERIOD)
-    assert_allclose(sample.twist, [4.0 * 0.1 * 0.6, 4.0 * 0.1 * 0.8, 30.0 * 0.1], rtol=1e-9)
-    assert_allclose(sample.twist_rate, [2.4, 3.2, 30.0], rtol=1e-9)
+    assert_allclose(sample.twist, np.array(ramp) * 0.1, rtol=1e-9)
+    assert_allclose(sample.twist_rate, ramp, rtol=1e-9)
     assert_allclose(sample.wheel_speeds, model.M @ sample.twist / 0.028, rtol=1e-12)
     for _ in range(1000):
         sample = shaper.step(command, PERIOD)
     assert_allclose(sample.twist, command, rtol=1e-12)
     assert_allclose(sample.twist_rate, 0.0, atol=1e-9)
+
+
+def test_ground_acceleration_stays_within_the_limit_while_turning():
+    """
+    Driving and spinning up at once: the world-frame acceleration of base_link stays <= A.
+
+    Oracle: the reference twists integrated in the world frame (heading by the trapezoid rule),
+    the world velocity differenced: |d(R(psi) [v, v_n]) / dt| <= A up to the O(T) of the
+    differences.
+    """
+    _, model = make()
+    limits = _limits(model, max_linear_velocity=3.0, max_angular_velocity=6.0)
+    shaper = ReferenceShaper(model, limits)
+    command = np.array([1.0, 0.3, 3.5])
+    heading, velocities = 0.0, []
+    previous = shaper.twist
+    for _ in range(2000):
+        twist, _ = shaper.step_twist(tuple(command), PERIOD)
+        heading += 0.5 * (previous[2] + twist[2]) * PERIOD
+        cos, sin = math.cos(heading), math.sin(heading)
+        velocities.append((cos * twist[0] - sin * twist[1], sin * twist[0] + cos * twist[1]))
+        previous = np.array(twist)
+    world = np.diff(np.array(velocities), axis=0) / PERIOD
+    assert np.max(np.linalg.norm(world, axis=1)) <= 4.0 * (1 + 0.01)
+    assert np.max(np.linalg.norm(world, axis=1)) >= 4.0 * 0.99     # the limit was used
+    steady = np.array(shaper.twist)
+    assert abs(steady[2]) * np.hypot(*steady[:2]) <= 4.0 * (1 + 1e-12)
 
 
 def _controller(**overrides):

@@ -252,7 +252,8 @@ def test_controller_tracks_after_bad_inputs(mode, ops, command):
                     driver.time += PERIOD
                     driver.core.step(driver.time)
     twists = closed_loop(driver.core, OmniPlant(PARAMS[mode]), command, driver.time + PERIOD)
-    assert_tracks(twists, command)
+    # What the limits let through (a fast arc is scaled to the centripetal limit).
+    assert_tracks(twists, limit_velocity(command, driver.core.setup.limits, MODEL))
 
 
 #: Extreme and ordinary values for every writable parameter, by kind.

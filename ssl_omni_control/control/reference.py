@@ -7,8 +7,15 @@ The command [v, v_n, omega] (REP-103, base_link) passes, in order:
    kept) and |omega| <= max_angular_velocity;
 2. the wheel-speed limit the supply voltage allows: if any wheel would turn faster than
    ``max_wheel_speed``, the whole twist is scaled down, so its direction never bends;
-3. acceleration limits on the change of the reference: |[v', v_n']| <= max_linear_acceleration
-   (again by magnitude) and |omega'| <= max_angular_acceleration.
+3. the centripetal limit: a steady arc needs the ground acceleration |omega| |[v, v_n]|, so a
+   twist that would need more than max_linear_acceleration is scaled down as a whole;
+4. acceleration limits: the ground acceleration of base_link's origin, ``[v', v_n'] +
+   omega x [v, v_n]`` (the centripetal term included, in base_link axes), by magnitude within
+   max_linear_acceleration, and |omega'| <= max_angular_acceleration;
+5. with a floor (:class:`~ssl_omni_control.model.floor.FloorModel`), what the wheels can
+   carry: the acceleration [a, omega'] is scaled as a whole (its direction kept) until every
+   wheel's force is within mu times its load, load transfer included, with the forces of
+   eq. (21) or, with ``vectoring``, the best split over null(Mᵀ).
 
 The result and its rate map to wheel space through eq. (6): omega_ref = (1/r) M v_ref, which
 keeps the reference in range(M) (no wheel-fighting component, MODEL_NOTES P2).
@@ -16,12 +23,13 @@ keeps the reference in range(M) (no wheel-fighting component, MODEL_NOTES P2).
 The shaper runs at the control rate, so it works on plain floats: a twist is a 3-tuple.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import math
-from typing import NamedTuple, Sequence, Tuple
+from typing import NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
-from ssl_omni_control.model.dynamics import OmniModel
+from ssl_omni_control.model.dynamics import OmniModel, velocity_product_body
+from ssl_omni_control.model.floor import FloorModel
 from ssl_omni_control.model.schema import OmniParams
 
 Twist = Tuple[float, float, float]
@@ -36,6 +44,10 @@ class ReferenceLimits:
     max_linear_acceleration: float
     max_angular_acceleration: float
     max_wheel_speed: float
+    #: The floor whose traction limits the acceleration (None: no traction limit).
+    floor: Optional[FloorModel] = field(default=None, compare=False, repr=False)
+    #: Whether the traction limit counts on the best split of forces (torque vectoring).
+    vectoring: bool = False
 
     @classmethod
     def from_params(cls, params: OmniParams, model: OmniModel) -> 'ReferenceLimits':
@@ -115,12 +127,17 @@ def _limit_velocity(twist: Twist, limits: ReferenceLimits, rows: _WheelRows) -> 
         factor = limits.max_linear_velocity / speed
         v, v_n = v * factor, v_n * factor
     omega = min(max(omega, -limits.max_angular_velocity), limits.max_angular_velocity)
-    return _scale((v, v_n, omega), limits.max_wheel_speed, rows)
+    v, v_n, omega = _scale((v, v_n, omega), limits.max_wheel_speed, rows)
+    centripetal = abs(omega) * math.hypot(v, v_n)
+    if centripetal > limits.max_linear_acceleration:
+        factor = math.sqrt(limits.max_linear_acceleration / centripetal)
+        v, v_n, omega = v * factor, v_n * factor, omega * factor
+    return (v, v_n, omega)
 
 
 def limit_velocity(twist: Sequence[float], limits: ReferenceLimits,
                    model: OmniModel) -> np.ndarray:
-    """Return ``twist`` within the velocity limits and the wheel-speed limit (steps 1, 2)."""
+    """Return ``twist`` within the velocity, wheel-speed and centripetal limits (steps 1-3)."""
     twist = tuple(float(x) for x in twist)
     return np.array(_limit_velocity(twist, limits, _WheelRows(model)))
 
@@ -130,6 +147,9 @@ class ReferenceShaper:
 
     def __init__(self, model: OmniModel, limits: ReferenceLimits):
         self._rows = _WheelRows(model)
+        robot = model.params.robot
+        self._inertia = model.D
+        self._mass, self._com_offset = robot.mass, robot.com_offset
         #: blockdiag((1/r) M, (1/r) M): [twist; rate] to [omega_ref; omega_ref'] (eq. 6).
         self.wheel_map = np.kron(np.eye(2), model.M / model.wheel_radius)
         self._limits = limits
@@ -167,13 +187,24 @@ class ReferenceShaper:
         target = self._last_target
         old = self._twist
         d_v, d_vn, d_omega = target[0] - old[0], target[1] - old[1], target[2] - old[2]
+        # Ground-frame change of the velocity over the step: the body-frame change plus the
+        # turning of the velocity, omega x [v, v_n] T (zero when either is zero).
+        turn_v, turn_vn = -old[2] * old[1] * period, old[2] * old[0] * period
+        ground_v, ground_vn = d_v + turn_v, d_vn + turn_vn
         linear_step = limits.max_linear_acceleration * period
-        linear_change = math.hypot(d_v, d_vn)
+        linear_change = math.hypot(ground_v, ground_vn)
         if linear_change > linear_step:
             factor = linear_step / linear_change
-            d_v, d_vn = d_v * factor, d_vn * factor
+            ground_v, ground_vn = ground_v * factor, ground_vn * factor
         angular_step = limits.max_angular_acceleration * period
         d_omega = min(max(d_omega, -angular_step), angular_step)
+        if limits.floor is not None:
+            share = self._traction_share(old, (ground_v, ground_vn, d_omega),
+                                         (turn_v, turn_vn), period)
+            if share < 1.0:
+                ground_v, ground_vn, d_omega = ground_v * share, ground_vn * share, \
+                    d_omega * share
+        d_v, d_vn = ground_v - turn_v, ground_vn - turn_vn
         # Separate linear and angular steps can leave the convex wheel-speed set by a little.
         twist = _scale((old[0] + d_v, old[1] + d_vn, old[2] + d_omega),
                        limits.max_wheel_speed, self._rows)
@@ -181,6 +212,18 @@ class ReferenceShaper:
         rate = ((twist[0] - old[0]) / period, (twist[1] - old[1]) / period,
                 (twist[2] - old[2]) / period)
         return twist, rate
+
+    def _traction_share(self, twist: Twist, ground: Twist, turn: Tuple[float, float],
+                        period: float) -> float:
+        """Return the share of the acceleration ``ground`` / period the floor carries."""
+        wanted = np.array(ground) / period
+        turning = np.array((turn[0] / period, turn[1] / period, 0.0))
+        # W = D v_r' + c(v_r) with v_r' = wanted - turning: s D wanted + (c - D turning).
+        per_unit = self._inertia @ wanted
+        fixed = (velocity_product_body(np.array(twist), self._mass, self._com_offset)
+                 - self._inertia @ turning)
+        return self._limits.floor.traction_scale(per_unit, fixed,
+                                                 vectoring=self._limits.vectoring)
 
     def step(self, command: Sequence[float], period: float) -> WheelReference:
         """Advance by ``period`` [s] towards ``command``; return the sample with wheel terms."""

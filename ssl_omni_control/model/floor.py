@@ -1,0 +1,159 @@
+"""
+What the floor can carry: normal loads with load transfer, wheel forces, the traction limit.
+
+The wheels push on the robot along their rolling directions (the rows of M, eq. 2): wheel
+forces f [N] (force on the robot along wheel i's rolling direction, at its contact point) give
+the generalized force ``Mᵀ f`` at the reference point ``[F_x, F_y, τ]`` [N, N, N*m]. Newton-Euler
+in ``base_link`` (MODEL_NOTES E3) asks for ``W = D v_r' + c(v_r)`` (eqs. 10-11 and the
+velocity-product term); eq. (21) gives it with the least-norm forces ``f = (M⁺)ᵀ W`` (its
+feedforward does exactly this), and with n > 3 wheels any force in null(Mᵀ) can be added
+without changing W ("torque vectoring").
+
+Normal loads N [N] at the contact points ``(x_i, y_i) = l_i (cos α_i, sin α_i)``: the
+least-norm solution of ``Σ N_i = m g``, ``Σ N_i (x_i - x_cm) = -h F_x``,
+``Σ N_i (y_i - y_cm) = -h F_y`` (h the CM height: a rigid chassis on equal springs, so N is
+affine in the contact position), with ``[F_x, F_y] = m a_cm`` the horizontal force the floor
+gives the body. A wheel keeps traction while ``|f_i| <= mu N_i``.
+
+:meth:`FloorModel.traction_scale` finds the largest fraction of a wanted acceleration the floor
+carries in that direction, load transfer included: constraints linear in the fraction, so an
+exact closed form for the plain allocation and a small linear program with torque vectoring.
+"""
+
+from typing import Tuple
+
+import numpy as np
+from scipy.linalg import null_space
+from scipy.optimize import linprog
+from ssl_omni_control.model.dynamics import OmniModel, velocity_product_body
+
+#: Constraints within this (relative) are taken as met: the scale is exact to round-off.
+_FEASIBILITY_TOLERANCE = 1e-12
+
+
+class FloorModel:
+    """
+    Loads, wheel forces and the traction limit of one robot on one floor.
+
+    Built from an :class:`~ssl_omni_control.model.dynamics.OmniModel` whose parameters have a
+    ``floor`` section (``mu``, ``cm_height``, ``gravity``). Arrays: n wheels.
+    """
+
+    def __init__(self, model: OmniModel):
+        params = model.params
+        robot, floor = params.robot, params.floor
+        self.mu = floor.mu
+        self.gravity = floor.gravity
+        self.cm_height = floor.cm_height
+        self.mass = robot.mass
+        angles = np.asarray(robot.wheel_angles)
+        distances = np.asarray(robot.wheel_distances)
+        #: Contact points in base_link [m], shape (n, 2).
+        self.contacts = np.column_stack((distances * np.cos(angles),
+                                         distances * np.sin(angles)))
+        x_cm, y_cm = robot.com_offset
+        equations = np.vstack((np.ones(len(angles)), self.contacts[:, 0] - x_cm,
+                               self.contacts[:, 1] - y_cm))
+        solve = np.linalg.pinv(equations)
+        #: Loads at rest [N], shape (n,): they sum to m g.
+        self.static_loads = solve[:, 0] * robot.mass * floor.gravity
+        #: dN / d[F_x, F_y] [1], shape (n, 2): load transfer of a horizontal force.
+        self.transfer = -floor.cm_height * solve[:, 1:]
+        #: f = allocation @ W, the least-norm forces of eq. (21), shape (n, 3).
+        self.allocation = model.M_pinv.T.copy()
+        #: An orthonormal basis of null(Mᵀ) [1], shape (n, n - 3): forces that move nothing.
+        self.free_forces = null_space(model.M.T)
+        self._inertia = model.D
+        self._model = model
+
+    def loads(self, force: np.ndarray) -> np.ndarray:
+        """Return the normal loads N [N], shape (n,), for the horizontal force [F_x, F_y] [N]."""
+        return self.static_loads + self.transfer @ np.asarray(force, dtype=float)[:2]
+
+    def wrench(self, twist: np.ndarray, twist_rate: np.ndarray) -> np.ndarray:
+        """Return W = D v_r' + c(v_r) [N, N, N*m], what moving so asks of the wheels."""
+        robot = self._model.params.robot
+        return (self._inertia @ np.asarray(twist_rate, dtype=float)
+                + velocity_product_body(np.asarray(twist, dtype=float), robot.mass,
+                                        robot.com_offset))
+
+    def wheel_forces(self, wrench: np.ndarray) -> np.ndarray:
+        """Return the least-norm wheel forces f [N] with Mᵀ f = ``wrench`` (eq. 21's split)."""
+        return self.allocation @ np.asarray(wrench, dtype=float)
+
+    def traction_scale(self, wrench_per_unit: np.ndarray, wrench_fixed: np.ndarray, *,
+                       vectoring: bool = False) -> float:
+        """
+        Return the largest s in [0, 1] with every wheel within traction for W = s W_1 + W_0.
+
+        ``wrench_per_unit`` W_1 is the part that scales (the wanted acceleration),
+        ``wrench_fixed`` W_0 the part that does not (the velocity products). Plain: the
+        forces of eq. (21), ``|f_i(s)| <= mu N_i(s)`` for every wheel, solved exactly (each
+        constraint is linear in s). ``vectoring``: the best forces ``f(s) + Z t`` (Z a basis of
+        null(Mᵀ)), a linear program in (s, t). Returns 0 when no s in [0, 1] keeps every
+        wheel within traction.
+        """
+        w1 = np.asarray(wrench_per_unit, dtype=float)
+        w0 = np.asarray(wrench_fixed, dtype=float)
+        f1, f0 = self.allocation @ w1, self.allocation @ w0
+        n1 = self.transfer @ w1[:2]
+        n0 = self.static_loads + self.transfer @ w0[:2]
+        if not vectoring or self.free_forces.shape[1] == 0:
+            return _plain_scale(f1, f0, self.mu * n1, self.mu * n0)
+        return _vectoring_scale(f1, f0, self.mu * n1, self.mu * n0, self.free_forces)
+
+
+def _plain_scale(f1: np.ndarray, f0: np.ndarray, c1: np.ndarray, c0: np.ndarray) -> float:
+    """Return max s in [0, 1] with ``±(f1 s + f0) <= c1 s + c0`` for every row; 0 if none."""
+    # Each row: (±f1 - c1) s <= c0 ∓ f0, i.e. a s <= b: an interval of s per row.
+    a = np.concatenate((f1 - c1, -f1 - c1))
+    b = np.concatenate((c0 - f0, c0 + f0))
+    scale = np.abs(c0) + np.abs(f0) + 1.0
+    b = b + _FEASIBILITY_TOLERANCE * np.concatenate((scale, scale))
+    if np.any((a == 0.0) & (b < 0.0)):
+        return 0.0
+    upper, lower = a > 0.0, a < 0.0
+    high = min(1.0, float(np.min(b[upper] / a[upper]))) if np.any(upper) else 1.0
+    low = max(0.0, float(np.max(b[lower] / a[lower]))) if np.any(lower) else 0.0
+    return max(high, 0.0) if low <= high else 0.0
+
+
+def _vectoring_scale(f1: np.ndarray, f0: np.ndarray, c1: np.ndarray, c0: np.ndarray,
+                     free: np.ndarray) -> float:
+    """Return max s in [0, 1] over t with ``|f1 s + f0 + Z t| <= c1 s + c0``; 0 if none."""
+    plain = _plain_scale(f1, f0, c1, c0)
+    if plain >= 1.0:
+        return 1.0
+    dimension = free.shape[1]
+    # Variables x = [s, t]; rows ±(f1 s + f0 + Z t) - c1 s <= c0.
+    rows = np.vstack((np.column_stack((f1 - c1, free)), np.column_stack((-f1 - c1, -free))))
+    bounds = np.concatenate((c0 - f0, c0 + f0))
+    result = linprog(c=np.concatenate(([-1.0], np.zeros(dimension))), A_ub=rows,
+                     b_ub=bounds, bounds=[(0.0, 1.0)] + [(None, None)] * dimension,
+                     method='highs')
+    if result.status != 0:
+        return plain
+    return float(max(plain, min(result.x[0], 1.0)))
+
+
+def best_free_forces(forces: np.ndarray, limits: np.ndarray,
+                     free: np.ndarray) -> Tuple[np.ndarray, float]:
+    """
+    Return the forces ``f + Z t`` that minimise max_i |f_i + (Z t)_i| / limit_i, and that max.
+
+    ``limits`` [N] (mu N_i) must be > 0. A linear program in (t, u): minimise u with
+    ``±(f + Z t) <= u limits``. With no free direction, ``f`` itself.
+    """
+    forces = np.asarray(forces, dtype=float)
+    limits = np.asarray(limits, dtype=float)
+    if free.shape[1] == 0:
+        return forces.copy(), float(np.max(np.abs(forces) / limits))
+    dimension = free.shape[1]
+    rows = np.vstack((np.column_stack((free, -limits)), np.column_stack((-free, -limits))))
+    bounds = np.concatenate((-forces, forces))
+    result = linprog(c=np.concatenate((np.zeros(dimension), [1.0])), A_ub=rows, b_ub=bounds,
+                     bounds=[(None, None)] * (dimension + 1), method='highs')
+    if result.status != 0:
+        return forces.copy(), float(np.max(np.abs(forces) / limits))
+    best = forces + free @ result.x[:dimension]
+    return best, float(np.max(np.abs(best) / limits))
