@@ -105,25 +105,29 @@ def driver_currents(ref: SimpleNamespace, command, speeds, limited: bool) -> np.
 
 
 def solve_wheel_ode(ref: SimpleNamespace, segments, times, *, rigid: bool = False,
-                    limited: bool = True, initial=None) -> np.ndarray:
+                    limited: bool = True, initial=None, coulomb_torque: float = 0.0,
+                    coulomb_speed: float = 1.0) -> np.ndarray:
     """
     Integrate eq. (21) with the driver law, tightly; rows of [omega, theta, energies].
 
-    The energies are electrical ``∫ V j``, copper ``∫ R j²`` and friction ``∫ B_eq omega²``.
-    ``times`` are the sample times [s]; the command changes at the segment boundaries.
-    ``initial``: omega_w at t = 0 (default rest).
+    The energies are electrical ``∫ V j``, copper ``∫ R j²`` and friction ``∫ B_eq omega²``
+    (plus the dry friction's ``∫ T_c omega tanh(omega / coulomb_speed)``, when
+    ``coulomb_torque`` is given). ``times`` are the sample times [s]; the command changes at
+    the segment boundaries. ``initial``: omega_w at t = 0 (default rest).
     """
     n = ref.n
 
     def rhs(_, state, command):
         speeds = state[:n]
         current = driver_currents(ref, command, speeds, limited)
-        torque = ref.k_j * current - ref.B_eq * speeds
+        dry = coulomb_torque * np.tanh(speeds / coulomb_speed)
+        torque = ref.k_j * current - ref.B_eq * speeds - dry
         if rigid:
             twist = ref.r * ref.M_pinv @ speeds
             torque = torque - ref.r * ref.M_pinv.T @ velocity_product(ref, twist)
         voltage = ref.R * current + ref.emf * speeds
-        powers = [voltage @ current, ref.R * current @ current, ref.B_eq * speeds @ speeds]
+        powers = [voltage @ current, ref.R * current @ current,
+                  ref.B_eq * speeds @ speeds + speeds @ dry]
         return np.concatenate([np.linalg.solve(ref.H, torque), speeds, powers])
 
     rows, state, start = [], np.zeros(2 * n + 3), 0.0
@@ -369,9 +373,17 @@ def test_constant_twist_drives_the_exact_circle(model, driver, rate):
     assert not any(sample.voltage_limited.any() for sample in samples)
 
 
-@pytest.mark.parametrize('rate', [1000.0, 100.0])
-def test_pose_of_a_varying_twist_is_fourth_order(rate):
-    """Accelerating while turning: the SE(2) update against a tight kinematic ODE."""
+@pytest.mark.parametrize('integrator, rate, tolerance', [
+    ('exact', 1000.0, 1e-10), ('exact', 100.0, 1e-7),
+    ('general', 1000.0, 1e-10), ('general', 100.0, 1e-10),
+])
+def test_pose_of_a_varying_twist_is_fourth_order(integrator, rate, tolerance):
+    """
+    Accelerating while turning: the SE(2) update against a tight kinematic ODE.
+
+    The exact integrator moves the pose on one arc per step (fourth order in the step); the
+    general one on one arc per 1 ms sub-step, so at 100 Hz it keeps the 1 kHz accuracy.
+    """
     params = make_params('asymmetric', **{'plant.driver': 'ideal_current',
                                           'plant.rate_hz': rate})
     ref = reference(params)
@@ -385,10 +397,10 @@ def test_pose_of_a_varying_twist_is_fourth_order(rate):
         cos, sin = math.cos(pose[2]), math.sin(pose[2])
         return [cos * v - sin * v_n, sin * v + cos * v_n, omega]
 
-    samples = run(OmniPlant(params), [(0.5, command)])
+    samples = run(OmniPlant(params, integrator=integrator), [(0.5, command)])
     expected = solve_ivp(kinematics, (0.0, 0.5), [0.0, 0.0, 0.0], method='DOP853',
                          rtol=1e-12, atol=1e-13).y[:, -1]
-    assert_poses_close(samples[-1].pose, expected, atol=1e-10 if rate == 1000.0 else 1e-7)
+    assert_poses_close(samples[-1].pose, expected, atol=tolerance)
 
 
 # -- MODEL_NOTES E3: seed versus rigid_body ----------------------------------------------------
@@ -743,7 +755,31 @@ def test_model_must_belong_to_the_params():
         OmniPlant(params, max_substep=0.0)
 
 
-# -- the fast path: the same plant, sooner ---------------------------------------------------
+@pytest.mark.parametrize('model, driver, integrator, expected', [
+    ('seed', 'voltage_limited', 'auto', 'exact'),
+    ('seed', 'ideal_current', 'auto', 'exact'),
+    ('seed', 'voltage_limited', 'general', 'general'),
+    ('rigid_body', 'voltage_limited', 'auto', 'general'),
+    ('rigid_body', 'ideal_current', 'general', 'general'),
+])
+def test_auto_takes_the_exact_integrator_when_every_effect_is_linear(
+        model, driver, integrator, expected):
+    """'auto' is 'exact' for the seed model (linear per driver mode), 'general' otherwise."""
+    plant = OmniPlant(make_params(**{'plant.model': model, 'plant.driver': driver}),
+                      integrator=integrator)
+    assert plant.integrator == expected
+    assert plant.substep == pytest.approx(1e-3, rel=1e-12)
+
+
+def test_an_integrator_that_does_not_apply_is_refused():
+    """'exact' with the velocity-product term, or an unknown name: ValueError that says why."""
+    with pytest.raises(ValueError, match="'exact' does not apply.*velocity product"):
+        OmniPlant(make_params(**{'plant.model': 'rigid_body'}), integrator='exact')
+    with pytest.raises(ValueError, match='integrator must be one of auto, general, exact'):
+        OmniPlant(make_params(), integrator='rk4')
+
+
+# -- the exact integrator: the general one's result, sooner ------------------------------------
 
 SAMPLE_ARRAYS = ('wheel_speeds', 'measured_wheel_speeds', 'wheel_angles', 'commanded_currents',
                  'applied_currents', 'terminal_voltages', 'voltage_limited', 'body_twist',
@@ -753,71 +789,113 @@ COMPUTED_FIELDS = ('wheel_speeds', 'measured_wheel_speeds', 'wheel_angles', 'app
                    'terminal_voltages', 'body_twist', 'pose', 'null_space_speed',
                    'electrical_energy', 'copper_loss', 'friction_loss', 'gear_loss',
                    'kinetic_energy')
+ENERGY_FIELDS = ('electrical_energy', 'copper_loss', 'friction_loss')
+#: The two integrators agree to this fraction of each field's scale over a whole run.
+INTEGRATORS_AGREE = 1e-9
 
 
-def count_general_steps(plant: OmniPlant) -> list:
-    """Return a list that gets one entry per step ``plant`` takes on its general path."""
-    calls = []
-    general = plant._general_step
+def _oracle_runs():
+    """Yield (id, params, segments, reset) of the runs of this file's oracle tests (seed)."""
+    command = [1.0, -0.5, 0.3, 2.0]
+    for driver in ('ideal_current', 'voltage_limited'):
+        for rate in (1000.0, 100.0, 37.0):
+            for layout in ('report', 'asymmetric', 'three_wheel'):
+                params = make_params(layout, **{'plant.rate_hz': rate, 'plant.driver': driver})
+                yield (f'step-{layout}-{rate:g}-{driver}', params,
+                       [(0.3, command[:params.robot.wheel_count])], {})
+    for layout in ('report', 'asymmetric'):
+        params = make_params(layout)
+        signs = np.sign(reference(params).M)
+        for direction in range(3):
+            yield (f'top-speed-{layout}-{direction}', params, [(2.5, 5.0 * signs[:, direction])],
+                   {})
+    for rate in (1000.0, 100.0, 10.0):
+        yield f'switching-{rate:g}', make_params(**{'plant.rate_hz': rate}), SWITCHING_SEGMENTS, {}
+    for rate in (2.0, 1000.0):
+        yield (f'three-switches-{rate:g}',
+               make_params(**{'plant.rate_hz': rate, 'plant.odom_rate_hz': rate}),
+               [(0.5, [2.36, 1.29, -4.89, -3.05])], {'wheel_speeds': [172.3, 8.4, -62.2, 244.3]})
+    yield ('energy-efficiency-1', make_params(**{'motor.gear_efficiency': 1.0}),
+           SWITCHING_SEGMENTS, {})
+    for driver in ('ideal_current', 'voltage_limited'):
+        for rate in (1000.0, 100.0):
+            params = make_params('skewed', **{'plant.driver': driver, 'plant.rate_hz': rate})
+            ref = reference(params)
+            twist = np.array([1.0, 0.5, 2.0])
+            yield (f'circle-{driver}-{rate:g}', params,
+                   [(2.0, ref.B_eq * (ref.M @ twist / ref.r) / ref.k_j)], {'twist': twist})
+    for rate in (1000.0, 100.0):
+        yield (f'varying-twist-{rate:g}',
+               make_params('asymmetric', **{'plant.driver': 'ideal_current',
+                                            'plant.rate_hz': rate}),
+               [(0.5, [2.0, -1.0, 3.0, 0.5])], {})
+    yield ('coasting', make_params(**FRICTIONLESS), [(1.0, [0.0] * 4)],
+           {'twist': [1.0, 0.0, 10.0]})
+    yield ('null-space', make_params(), [(0.2, [0.0] * 4)],
+           {'wheel_speeds': 20.0 * np.array([1.0, -1.0, 1.0, -1.0])})
+    for layout in ('report', 'three_wheel', 'skewed'):
+        for driver in ('voltage_limited', 'ideal_current'):
+            params = make_params(layout, **{'plant.driver': driver,
+                                            'plant.encoder_noise_std': 0.2, 'plant.noise_seed': 3})
+            n = params.robot.wheel_count
+            yield (f'noisy-switching-{layout}-{driver}', params,
+                   [(duration, command[:n]) for duration, command in SWITCHING_SEGMENTS],
+                   {'wheel_speeds': np.linspace(-30.0, 40.0, n), 'pose': [0.3, -0.2, 3.0]})
 
-    def counted(*args):
-        calls.append(plant.time)
-        return general(*args)
 
-    plant._general_step = counted
-    return calls
+ORACLE_RUNS = [pytest.param(*run_[1:], id=run_[0]) for run_ in _oracle_runs()]
 
 
-def general_only(plant: OmniPlant) -> OmniPlant:
-    """Make ``plant`` take every step on its general (switch-locating) path."""
-    assert callable(plant._fast_step)           # white box: the name of the fast path
-    plant._fast_step = lambda mode, tripped: None
-    return plant
+@pytest.mark.parametrize('params, segments, reset', ORACLE_RUNS)
+def test_the_general_integrator_equals_the_exact_one_on_the_oracle_runs(
+        params, segments, reset):
+    """
+    Seed model, both drivers, in and out of the supply limit: every field, to 1e-9 of its scale.
 
-
-@pytest.mark.parametrize('driver', ['voltage_limited', 'ideal_current'])
-@pytest.mark.parametrize('layout', ['report', 'three_wheel', 'skewed'])
-def test_fast_steps_equal_the_general_integration(layout, driver):
-    """Every field of every sample as the general path gives it, into and out of the limit."""
-    params = make_params(layout, **{'plant.driver': driver, 'plant.encoder_noise_std': 0.2,
-                                    'plant.noise_seed': 3})
-    n = reference(params).n
-    segments = [(duration, command[:n]) for duration, command in SWITCHING_SEGMENTS]
-    fast, slow = OmniPlant(params), general_only(OmniPlant(params))
-    fast_general, slow_general = count_general_steps(fast), count_general_steps(slow)
-    for plant in (fast, slow):
-        plant.reset(wheel_speeds=np.linspace(-30.0, 40.0, n), pose=[0.3, -0.2, 3.0])
-    fast_samples, slow_samples = run(fast, segments), run(slow, segments)
-    assert len(slow_general) == len(slow_samples)
-    # Only steps near a driver switch (here 0 to 9 switches) are left to the general path.
-    assert len(fast_general) <= 0.025 * len(fast_samples)
-    if driver == 'voltage_limited':            # hundreds of fast steps in saturated modes
-        assert sum(bool(s.voltage_limited.any()) for s in fast_samples) > 200
-    for mine, theirs in zip(fast_samples, slow_samples):
-        for name, actual in mine._asdict().items():
-            expected = getattr(theirs, name)
-            assert type(actual) is type(expected), name
-            if isinstance(actual, np.ndarray):
-                assert actual.shape == expected.shape and actual.dtype == expected.dtype, name
-            if name not in COMPUTED_FIELDS:
-                assert np.array_equal(actual, expected), name
-    # The same numbers to rounding (~1e-14 of each field's scale, over 1200 steps).
+    Two fields are compared otherwise where the plant step is longer than the general
+    integrator's 1 ms sub-step: the pose (the exact integrator moves it on one SE(2) arc per
+    step, fourth order; the general one per sub-step: see the varying-twist test) and, for
+    the 0.5 s steps of 2 Hz, the energy books (the exact integrator's Van Loan Gramian of a
+    0.5 s stiff piece keeps ~1e-7 of them): the general integrator's against the tight ODE.
+    """
+    runs = {}
+    for integrator in ('exact', 'general'):
+        plant = OmniPlant(params, integrator=integrator)
+        assert plant.integrator == integrator
+        plant.reset(**reset)
+        runs[integrator] = run(plant, segments)
+    exact, general = runs['exact'], runs['general']
+    long_steps = params.plant.rate_hz < 1000.0
+    for mine, theirs in zip(general, exact):
+        for name in ('time', 'commanded_currents', 'watchdog_tripped', 'voltage_limited',
+                     'mode_switches'):
+            assert np.array_equal(getattr(mine, name), getattr(theirs, name)), name
     for name in COMPUTED_FIELDS:
-        actual = np.array([getattr(sample, name) for sample in fast_samples])
-        expected = np.array([getattr(sample, name) for sample in slow_samples])
+        if (name == 'pose' and long_steps) or (name in ENERGY_FIELDS + ('gear_loss',)
+                                               and params.plant.rate_hz < 10.0):
+            continue
+        actual = np.array([getattr(sample, name) for sample in general])
+        expected = np.array([getattr(sample, name) for sample in exact])
+        if name == 'pose':
+            actual[:, 2] = expected[:, 2] + np.remainder(actual[:, 2] - expected[:, 2] + np.pi,
+                                                         2.0 * np.pi) - np.pi
         scale = max(1.0, np.abs(expected).max())
-        assert_allclose(actual, expected, rtol=0.0, atol=1e-12 * scale, err_msg=name)
-    assert_allclose(fast.wheel_speeds, slow.wheel_speeds, rtol=1e-12)
+        assert_allclose(actual, expected, rtol=0.0, atol=INTEGRATORS_AGREE * scale,
+                        err_msg=name)
+    if params.plant.rate_hz < 10.0:
+        oracle = solve_wheel_ode(reference(params), segments, [s.time for s in general],
+                                 initial=reset.get('wheel_speeds'))
+        books = np.array([[getattr(s, name) for name in ENERGY_FIELDS] for s in general])
+        assert_allclose(books, oracle[:, -3:], rtol=0.0, atol=1e-10 * books.max())
 
 
-@pytest.mark.parametrize('command, general_steps', [
+@pytest.mark.parametrize('command, located_steps', [
     ('oscillating', 0),          # 1.5 A at 1 Hz: current-driven throughout, below 110 rad/s
     ('full_forward', 3),         # the steps around the one in which the wheels reach the limit
 ])
-def test_a_steady_run_takes_the_fast_path(command, general_steps):
-    """Only a step in which a wheel may change its driver mode takes the general path."""
+def test_a_steady_run_takes_the_fast_path(command, located_steps):
+    """Only a step in which a wheel may change its driver mode is split at switches."""
     plant = OmniPlant(make_params())
-    general = count_general_steps(plant)
     samples = []
     for k in range(3000):
         if command == 'oscillating':
@@ -826,11 +904,24 @@ def test_a_steady_run_takes_the_fast_path(command, general_steps):
             currents = np.array([-5.0, -5.0, 5.0, 5.0]) + 0.01 * math.sin(0.37 * k)
         plant.command(currents)
         samples.append(plant.step())
-    assert len(general) <= general_steps
+    counts = plant.step_counts
+    assert counts.located <= located_steps and counts.fast + counts.located == 3000
     limited = [bool(s.voltage_limited.any()) for s in samples]
     assert any(limited) is (command == 'full_forward')
     if command == 'full_forward':
         assert all(s.voltage_limited.all() for s in samples[400:])
+
+
+def test_the_fast_path_leaves_few_steps_to_the_switch_locator():
+    """Into and out of the supply limit, 1200 steps: only those near a switch are located."""
+    plant = OmniPlant(make_params(**{'plant.encoder_noise_std': 0.2}))
+    plant.reset(wheel_speeds=np.linspace(-30.0, 40.0, 4))
+    samples = run(plant, SWITCHING_SEGMENTS)
+    assert sum(bool(s.voltage_limited.any()) for s in samples) > 200
+    assert plant.step_counts.located <= 0.025 * len(samples)
+    general = OmniPlant(make_params(), integrator='general')
+    run(general, [(0.01, [1.0] * 4)])
+    assert general.step_counts == (0, 10)
 
 
 def test_samples_are_read_only_and_unchanged_by_later_steps():

@@ -1,0 +1,51 @@
+"""The velocity-product term of a body that rotates while it translates (MODEL_NOTES E3)."""
+
+import numpy as np
+
+from ssl_omni_control.model.dynamics import OmniModel
+from ssl_omni_sim.plant.effects.base import Effect, Mode
+
+
+class VelocityProduct(Effect):
+    """
+    The torque ``-r (M⁺)ᵀ c(r M⁺ omega_w)`` [N*m] on the wheels (``plant.model: rigid_body``).
+
+    ``c(v_r) = [-m w (v_n + w x_cm), m w (v - w y_cm), m w (x_cm v + y_cm v_n)]`` [N, N, N*m]
+    (:func:`~ssl_omni_control.model.dynamics.velocity_product_body`) is what the wheel-space
+    Lagrangian of eq. (21) leaves out (MODEL_NOTES E3); with it the plant's motion on
+    range(M) is the body-space Newton-Euler model. It does no work (``v_rᵀ c = 0``), so it
+    adds to no energy book; it is quadratic in omega_w, so it has no linear part.
+
+    Since ``c = m w S v_r`` with ``S = [[0, -1, -x_cm], [1, 0, -y_cm], [x_cm, y_cm, 0]]``, the
+    torque is ``w (K omega_w)`` with ``w = (r M⁺)_3 omega_w`` (the spin) and
+    ``K = -m (r M⁺)ᵀ S (r M⁺)`` [N*m*s²/rad²], shape (n, n).
+
+    Parameters
+    ----------
+    model : OmniModel
+        The plant's matrices (``M⁺``, r) and its ``robot.mass`` and ``robot.com_offset``.
+
+    """
+
+    name = 'velocity product'
+
+    def __init__(self, model: OmniModel):
+        """Build ``K`` and the spin row from ``model`` (see the class)."""
+        super().__init__()
+        twist_map = model.wheel_radius * np.array(model.M_pinv)            # r M⁺, (3, n)
+        robot = model.params.robot
+        x_cm, y_cm = robot.com_offset
+        skew = np.array([[0.0, -1.0, -x_cm], [1.0, 0.0, -y_cm], [x_cm, y_cm, 0.0]])
+        self._spin = twist_map[2].copy()
+        self._product = -robot.mass * twist_map.T @ skew @ twist_map
+
+    def bind(self, layout) -> None:
+        """Keep the slice of the wheel speeds."""
+        super().bind(layout)
+        self._speeds = layout['wheel_speeds']
+
+    def add_force(self, state: np.ndarray, command: np.ndarray, mode: Mode,
+                  out: np.ndarray) -> None:
+        """Add ``-r (M⁺)ᵀ c(r M⁺ omega_w)`` [N*m] to the wheel speeds' rows."""
+        speeds = state[self._speeds]
+        out[self._speeds] += (self._spin @ speeds) * (self._product @ speeds)
