@@ -12,7 +12,8 @@ import platform
 import sys
 import time
 
-BENCHMARKS = ('bench_core', 'bench_lockstep', 'bench_plant', 'bench_nodes', 'bench_sweep')
+BENCHMARKS = ('bench_core', 'bench_lockstep', 'bench_plant', 'bench_nodes', 'bench_sweep',
+              'bench_firmware')
 
 
 def main(argv=None) -> int:

@@ -313,6 +313,11 @@ class OmniController:
         return self._integral.copy()
 
     @property
+    def history(self) -> np.ndarray:
+        """Return a copy of the delay states [u_{k-1}; ...; u_{k-d}] [A], newest first."""
+        return self._history.copy()
+
+    @property
     def max_feedback_speed(self) -> float:
         """Return the largest |wheel speed| [rad/s] :meth:`set_feedback` accepts."""
         return self._max_feedback_speed

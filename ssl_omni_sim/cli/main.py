@@ -5,9 +5,9 @@ Subcommands:
 
 - ``ssl_omni model --config FILE [--json] [--rate HZ]``: the robot's matrices.
 - ``ssl_omni gains --config FILE [--mode lqr|siso] [--json]``: the designed gains.
-- ``run``, ``compare``, ``envelope``, ``sweep``: the tools of the simulator and the studies,
-  each in its module of this package (``ssl_omni_sim.cli.run`` ...), registered by its
-  ``add_parser``.
+- ``run``, ``compare``, ``envelope``, ``sweep``, ``firmware``: the tools of the simulator, the
+  studies and the firmware export, each in its module of this package
+  (``ssl_omni_sim.cli.run`` ...), registered by its ``add_parser``.
 
 Every invalid input ends with exit code 2 and one line on stderr, before any work starts.
 """
@@ -26,14 +26,14 @@ from ssl_omni_control.model.coupling import coupling_figures
 from ssl_omni_control.model.dynamics import OmniModel
 from ssl_omni_control.model.params import MODEL_SCHEMA
 from ssl_omni_control.model.schema import ConfigError
-from ssl_omni_sim.cli import compare, envelope, run, sweep
+from ssl_omni_sim.cli import compare, envelope, firmware, run, sweep
 from ssl_omni_sim.cli.args import finite_positive
 
 EXIT_USAGE = 2
 
 #: Modules that add a subcommand of their own: each has ``add_parser(commands)``, which
 #: registers its parser with ``set_defaults(handler=...)``.
-TOOL_MODULES = (run, envelope, compare, sweep)
+TOOL_MODULES = (run, envelope, compare, sweep, firmware)
 
 #: (JSON key, description, unit) of every matrix ``ssl_omni model`` prints, in order.
 MODEL_QUANTITIES = (
