@@ -22,7 +22,12 @@ ANGULAR_ACCELERATION = 40.0
 
 
 def _params(layout, **overrides):
-    return make_params(**LAYOUTS[layout], **overrides)
+    """Return the parameters of ``layout``; the floor's traction limit off unless asked.
+
+    These tests check how the loop follows the reference the acceleration limits shape; the
+    floor's own limit is tested in :func:`test_a_forward_step_ramps_at_the_floors_limit`.
+    """
+    return make_params(**{'controller.traction_limit': False, **LAYOUTS[layout], **overrides})
 
 
 def _ramp_time(step):
@@ -115,6 +120,30 @@ def test_saturation_with_anti_windup_does_not_overshoot(mode):
     assert np.max(np.abs(record.currents)) <= 5.0 + 1e-12
     assert np.max(record.twist[:, 0]) < 2.0 * 1.03
     assert abs(record.twist[-1, 0] - 2.0) < 1e-3
+
+
+def test_a_forward_step_ramps_at_the_floors_limit():
+    """
+    With the traction limit, a forward step ramps at what the floor carries, and settles.
+
+    Closed form for the report's square layout with the plain split of eq. (21): each wheel
+    pushes m a / (2 sqrt 2); a front wheel's load is m g / 4 - m a h / (4 s), s = l / sqrt 2;
+    so a = (mu g / 4) / (1 / (2 sqrt 2) + mu h / (4 s)) = 3.7244 m/s² at mu 0.8, h 0.049 m.
+    """
+    mu, gravity, height, half_side = 0.8, 9.81, 0.049, 0.080 / math.sqrt(2.0)
+    limit = (mu * gravity / 4) / (1 / (2 * math.sqrt(2.0)) + mu * height / (4 * half_side))
+    assert limit == pytest.approx(3.7244, abs=1e-4)
+    params = _params('report', **{'controller.traction_limit': True, 'floor.mu': mu,
+                                  'floor.gravity': gravity, 'floor.cm_height': height})
+    scenario = Scenario('forward', (0.0,), ((1.0, 0.0, 0.0),), 0.6)
+    record = run_lockstep(params, scenario)
+    ramping = (record.reference[:, 0] > 0.05) & (record.reference[:, 0] < 0.95)
+    rates = np.diff(record.reference[:, 0]) / np.diff(record.time)
+    np.testing.assert_allclose(rates[ramping[1:]], limit, rtol=1e-9)
+    report = analyse(record, scenario)
+    (step,) = report.steps
+    assert step.settling_time <= 1.0 / limit + 0.025, step
+    assert step.overshoot < 0.02 and step.steady_state_error < 1e-6, step
 
 
 def test_voltage_limit_caps_the_reference():

@@ -431,7 +431,8 @@ def test_saturation_scales_and_freezes_the_integrator(mode):
 
 def test_command_timeout_decelerates_to_zero():
     """A cmd_vel older than the timeout brings the reference to zero at the limits."""
-    controller, model = _controller(**{'controller.cmd_vel_timeout': 0.2})
+    controller, model = _controller(**{'controller.cmd_vel_timeout': 0.2,
+                                       'controller.traction_limit': False})
     controller.set_command([1.0, 0.0, 0.0], 0.0)
     peak = None
     for step in range(451):

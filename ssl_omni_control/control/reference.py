@@ -54,15 +54,19 @@ class ReferenceLimits:
         """
         Return the limits of ``params.controller``, the wheel-speed limit from the supply.
 
-        The wheel-speed limit is ``voltage_margin`` times the steady speed eq. (25) gives at
+        With ``controller.traction_limit`` the floor of ``params.floor`` limits the
+        acceleration too (:class:`~ssl_omni_control.model.floor.FloorModel`). The wheel-speed
+        limit is ``voltage_margin`` times the steady speed eq. (25) gives at
         ``params.motor.supply_voltage`` (which may differ from the model's after a retune);
         the margin leaves voltage for the current that accelerates.
         """
         controller = params.controller
         top_speed = model.free_speed_limit(params.motor.supply_voltage)
+        floor = FloorModel(model) if controller.traction_limit else None
         return cls(controller.max_linear_velocity, controller.max_angular_velocity,
                    controller.max_linear_acceleration, controller.max_angular_acceleration,
-                   controller.voltage_margin * top_speed)
+                   controller.voltage_margin * top_speed, floor,
+                   controller.traction_allocation)
 
 
 class WheelReference(NamedTuple):

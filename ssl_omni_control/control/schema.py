@@ -32,6 +32,13 @@ CONTROLLER_SPECS: Tuple[ParamSpec, ...] = (
          'Fraction of the supply voltage the wheel-speed limit may use.', EFFICIENCY),
     spec('controller.feedforward', BOOL, True, '',
          'Add the currents that eq. (21) needs for the reference.'),
+    spec('controller.traction_limit', BOOL, True, '',
+         'Keep the reference acceleration within what the floor carries (floor.mu, load '
+         'transfer with floor.cm_height), scaled as a whole so its direction is kept.'),
+    spec('controller.traction_allocation', BOOL, False, '',
+         'With 4 or more wheels, count the traction limit on the best split of wheel forces '
+         '(forces in null(M^T) shifted toward the loaded wheels, "torque vectoring") '
+         'instead of the least-norm split of eq. (21).'),
     spec('controller.siso.bandwidth_hz', DOUBLE, 15.0, 'Hz',
          'Natural frequency of each wheel speed loop.', POSITIVE),
     spec('controller.siso.damping', DOUBLE, 1.0, '1', 'Damping ratio of each wheel loop.',
@@ -128,6 +135,8 @@ class ControllerParams:
     trigger: str
     publish_reference: bool
     lockstep: bool
+    traction_limit: bool = True
+    traction_allocation: bool = False
 
 
 def _controller_params(values: Mapping[str, Any], built: Mapping[str, Any]) -> ControllerParams:
