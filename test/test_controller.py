@@ -11,7 +11,7 @@ import control
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
-from scipy.linalg import expm
+from scipy.linalg import expm, null_space
 
 from ssl_omni_control.control.controller import design_loop, OmniController, prepare_setup
 from ssl_omni_control.control.reference import limit_velocity, ReferenceLimits, ReferenceShaper
@@ -521,3 +521,48 @@ def test_apply_swaps_gains_and_rejects_structure_changes():
             default_flat(**{'controller.rate_hz': 500.0})), model))
     with pytest.raises(ValueError, match='read-only'):
         prepare_setup(make_params(**{'robot.mass': 3.0}), model)
+
+
+def test_slip_indicator_is_the_null_space_part_of_the_wheel_speeds():
+    """Wheel speeds of a rigid motion read 0; a wheel spinning apart shows as P omega (n > 3)."""
+    controller, model = _controller()
+    twist = np.array([1.0, -0.4, 2.0])
+    controller.set_feedback(model.wheel_speeds(twist), 0.0)
+    assert np.max(controller.take_slip_peak()) < 1e-12
+    spinning = model.wheel_speeds(twist)
+    spinning[1] += 10.0                      # wheel 2 spins 10 rad/s beyond the body's
+    controller.set_feedback(spinning, 0.1)
+    controller.set_feedback(model.wheel_speeds(twist), 0.2)
+    peak = controller.take_slip_peak()
+    # Four wheels: null(Mᵀ) is one direction z, P = z zᵀ, so P e_2 10 spreads over all four.
+    free = null_space(model.M.T)[:, 0]
+    assert_allclose(peak, np.abs(free * free[1] * 10.0), rtol=1e-12)
+    assert np.max(peak) > controller.slip_threshold
+    assert controller.slip_threshold == pytest.approx(5.0 * 0.01 / 0.028, rel=1e-12)
+    assert np.max(controller.take_slip_peak()) == 0.0      # the window restarts
+
+
+def test_a_wheel_spinning_up_faster_than_the_body_allows_is_named():
+    """One wheel gaining 5 rad/s in 1 ms (5000 rad/s², a free wheel at 5 A) is flagged alone."""
+    controller, model = _controller()
+    bound = controller.spin_up_bound()
+    # Hand: 1.5 (|M_i,xy| 2 a + |M_i3| alpha) / r, rows of unit |M_i,xy| and l = 0.08 m.
+    assert_allclose(bound, 1.5 * (2 * 4.0 + 0.08 * 40.0) / 0.028, rtol=1e-12)
+    speeds = model.wheel_speeds([1.0, 0.0, 0.0])
+    ramp = model.wheel_speeds([4.0 * 0.001, 0.0, 0.0])      # the body's own 4 m/s²
+    for step in range(5):
+        controller.set_feedback(speeds + step * ramp, step * 0.001)
+    assert controller.take_spinning_wheels() == []
+    speeds = speeds + 4 * ramp
+    speeds[2] += 5.0
+    controller.set_feedback(speeds, 0.005)
+    assert controller.take_spinning_wheels() == [2]
+    assert controller.take_spinning_wheels() == []
+
+
+def test_slip_is_not_observable_with_three_wheels():
+    """For n = 3, range(M) is everything: the indicator is zero whatever the wheels do."""
+    controller, _ = _controller(**{'robot.wheel_angles_deg': [0.0, 120.0, 240.0],
+                                   'robot.wheel_betas_deg': [0.0, 0.0, 0.0]})
+    controller.set_feedback(np.array([5.0, -3.0, 40.0]), 0.0)
+    assert controller.take_slip_peak().tolist() == [0.0, 0.0, 0.0]

@@ -285,3 +285,18 @@ def test_sim_time_control_waits_for_clock():
     with _controller_with('use_sim_time:=true') as (executor, _, peer):
         spin_until(executor, lambda: False, timeout=0.3)
     assert peer.currents == []
+
+
+def test_diagnostics_report_a_wheel_spinning_up(running):
+    """Wheel 3 jumps 8 rad/s between two wheel_states: WARN, wheel 3 named, slip measured."""
+    executor, node, peer = running
+    speeds = node.controller.model.wheel_speeds([0.5, 0.0, 0.0])
+    now = node.get_clock().now().nanoseconds * 1e-9
+    node.controller.set_feedback(speeds, now - 0.002)
+    speeds[2] += 8.0
+    node.controller.set_feedback(speeds, now - 0.001)
+    status = node.diagnostics(100, 0, 0.1, now).status[0]
+    values = {item.key: item.value for item in status.values}
+    assert status.level == DiagnosticStatus.WARN, status.message
+    assert 'wheel 3 spinning up' in status.message and values['spinning_wheels'] == '3'
+    assert float(values['slip_indicator_radps']) == pytest.approx(2.0, rel=1e-2)

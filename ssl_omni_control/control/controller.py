@@ -31,7 +31,7 @@ re-set so that the new law gives the current the old one gave in the same state.
 
 from dataclasses import dataclass, replace
 import math
-from typing import NamedTuple, Optional, Tuple
+from typing import List, NamedTuple, Optional, Tuple
 
 import numpy as np
 
@@ -47,6 +47,14 @@ from ssl_omni_control.model.schema import OmniParams
 #: A measured wheel speed beyond this many times the no-load speed at the supply voltage
 #: (:meth:`~ssl_omni_control.model.dynamics.OmniModel.free_speed_limit`) is no measurement.
 FEEDBACK_SPEED_FACTOR = 4.0
+#: Wheel speeds off range(M) (MODEL_NOTES P2) by more than this many floor.slip_velocity / r
+#: mean the wheels slip (n > 3 wheels; which wheel is not observable from P omega alone).
+SLIP_FLAG_FACTOR = 5.0
+#: A wheel accelerating faster than this many times what the reference limits let the body
+#: ask of it is spinning up on its own (slipping, or off the floor).
+SPIN_UP_FACTOR = 1.5
+#: Two wheel_states further apart than this [s] give no wheel acceleration (a gap, a restart).
+MAX_SPIN_UP_INTERVAL = 0.02
 #: The time [s] of the largest speed error the integrators may hold when a design's output is
 #: checked for finiteness (:func:`prepare_setup`).
 INTEGRATOR_CHECK_SECONDS = 10.0
@@ -221,6 +229,16 @@ class OmniController:
         self.model = model if model is not None else OmniModel(params)
         count = self._count = self.model.wheel_count
         self._shape = (count,)
+        # Slip is observable with n > 3: a rigid robot that does not slip has its wheel
+        # speeds in range(M) (MODEL_NOTES P2), so P omega is what slips.
+        self._slip_projector = self.model.null_projector if count > 3 else None
+        self._slip_peak = np.zeros(count)
+        #: max_i |(P omega)_i| [rad/s] beyond which the wheels are reported as slipping.
+        self.slip_threshold = (SLIP_FLAG_FACTOR * params.floor.slip_velocity
+                               / self.model.wheel_radius)
+        self._spin_up_peak = np.zeros(count)
+        self._last_speeds: Optional[np.ndarray] = None
+        self._last_speeds_time = -math.inf
         setup = prepare_setup(params, self.model)
         self._shaper = ReferenceShaper(self.model, setup.limits)
         self._state = np.zeros(4 * count + setup.gains.delay.shape[1])
@@ -383,7 +401,52 @@ class OmniController:
             raise ValueError(f'wheel speeds must be within +-{limit:.6g} rad/s '
                              f'({FEEDBACK_SPEED_FACTOR:g} times the no-load speed), got {values}')
         self._feedback[:] = wheel_speeds
-        self._feedback_time = float(time)
+        time = float(time)
+        self._feedback_time = time
+        if self._slip_projector is not None:
+            np.maximum(self._slip_peak, np.abs(self._slip_projector @ self._feedback),
+                       out=self._slip_peak)
+        interval = time - self._last_speeds_time
+        if 0.0 < interval <= MAX_SPIN_UP_INTERVAL:
+            np.maximum(self._spin_up_peak,
+                       np.abs(self._feedback - self._last_speeds) / interval,
+                       out=self._spin_up_peak)
+        self._last_speeds = self._feedback.copy()
+        self._last_speeds_time = time
+
+    def spin_up_bound(self) -> np.ndarray:
+        """
+        Return, per wheel, the fastest wheel acceleration [rad/s²] the body's motion may need.
+
+        r omega_i' = (M v_r')_i with v_r' within the reference limits: at most
+        ``(|M_i,xy| 2 a_max + |M_i3| alpha_max) / r`` (the ground acceleration plus the
+        centripetal term, itself within a_max), times :data:`SPIN_UP_FACTOR`.
+        """
+        limits = self.setup.limits
+        rows = np.abs(self.model.M)
+        return SPIN_UP_FACTOR * (np.hypot(rows[:, 0], rows[:, 1])
+                                 * 2.0 * limits.max_linear_acceleration
+                                 + rows[:, 2] * limits.max_angular_acceleration
+                                 ) / self.model.wheel_radius
+
+    def take_spinning_wheels(self) -> List[int]:
+        """Return the wheels (from 0) that spun up past :meth:`spin_up_bound` since last asked."""
+        spinning = np.flatnonzero(self._spin_up_peak > self.spin_up_bound()).tolist()
+        self._spin_up_peak[:] = 0.0
+        return spinning
+
+    def take_slip_peak(self) -> np.ndarray:
+        """
+        Return the largest |(P omega)_i| [rad/s] per wheel since the last call, and restart.
+
+        P = I - M M⁺ (MODEL_NOTES P2): the part of the measured wheel speeds no rigid motion
+        of the body explains, a slip indicator (zero for n = 3, where slip is not observable
+        from the wheels). A wheel beyond :attr:`slip_threshold` spins up (or is held) apart
+        from the body: it slips.
+        """
+        peak = self._slip_peak.copy()
+        self._slip_peak[:] = 0.0
+        return peak
 
     def reset(self) -> None:
         """Forget commands, feedback, reference, integrators and past outputs."""
@@ -393,6 +456,9 @@ class OmniController:
         self._feedback_lost = True
         self._state[:] = 0.0
         self._shaper.reset()
+        self._last_speeds_time = -math.inf
+        self._slip_peak[:] = 0.0
+        self._spin_up_peak[:] = 0.0
 
     def _command_is_fresh(self, time: float) -> bool:
         if self._command_time == -math.inf:

@@ -260,6 +260,8 @@ class OmniControllerNode(Node):
         feedback_ok = now is not None and controller.feedback_age(now) <= params.feedback_timeout
         status = DiagnosticStatus(name='omni_controller: wheel speed control',
                                   hardware_id='ssl_omni_control')
+        slip = max(controller.take_slip_peak().tolist())
+        spinning = controller.take_spinning_wheels()
         if faults:
             status.level = DiagnosticStatus.ERROR
             status.message = (f'fault: the control law gave a non-finite current in {faults} '
@@ -267,6 +269,12 @@ class OmniControllerNode(Node):
         elif not feedback_ok:
             status.level = DiagnosticStatus.ERROR
             status.message = 'no wheel_states feedback: commanding zero current'
+        elif spinning or slip > controller.slip_threshold:
+            status.level = DiagnosticStatus.WARN
+            status.message = (
+                f'wheel slip: wheel {", ".join(str(i + 1) for i in spinning)} spinning up faster '
+                'than the body allows' if spinning else
+                f"wheel slip: the wheel speeds leave the body's motion by {slip:.3g} rad/s")
         elif saturated:
             status.level = DiagnosticStatus.WARN
             status.message = 'current limit reached'
@@ -285,6 +293,9 @@ class OmniControllerNode(Node):
             'cmd_vel_timeouts': str(controller.command_timeouts),
             'feedback_timeouts': str(controller.feedback_timeouts),
             'faults': str(controller.faults),
+            # max_i |(P omega)_i| over the window: wheel speed no rigid motion explains.
+            'slip_indicator_radps': f'{slip:.3g}',
+            'spinning_wheels': ' '.join(str(index + 1) for index in spinning),
             'last_rejection': self._last_rejection,
         }
         status.values = [KeyValue(key=key, value=value) for key, value in values.items()]
