@@ -566,3 +566,24 @@ def test_slip_is_not_observable_with_three_wheels():
                                    'robot.wheel_betas_deg': [0.0, 0.0, 0.0]})
     controller.set_feedback(np.array([5.0, -3.0, 40.0]), 0.0)
     assert controller.take_slip_peak().tolist() == [0.0, 0.0, 0.0]
+
+
+def test_feedforward_carries_the_dry_friction_the_config_gives():
+    """With T_c = N eta T_m + T_w > 0 the feedforward adds T_c tanh(w_ref / 0.1) / k_j."""
+    controller, model = _controller(**{'controller.mode': 'siso', 'motor.coulomb_friction': 2e-3,
+                                       'wheel.coulomb_friction': 1e-3})
+    torque = 3.5 * 0.9 * 2e-3 + 1e-3
+    controller.set_feedback(np.zeros(4), 0.0)
+    controller.set_command([1.0, 0.5, 2.0], 0.0)
+    first = controller.step(0.0)
+    reference = first.reference.wheel_speeds
+    ff = (model.H_j @ first.reference.wheel_accelerations + model.C_j @ reference
+          + torque * np.tanh(reference / 0.1)) / model.k_j
+    assert_allclose(first.currents, ff + controller.setup.gains.proportional @ reference,
+                    rtol=1e-12)
+    without, _ = _controller(**{'controller.mode': 'siso', 'controller.feedforward': False,
+                                'motor.coulomb_friction': 2e-3})
+    without.set_feedback(np.zeros(4), 0.0)
+    without.set_command([1.0, 0.5, 2.0], 0.0)
+    assert_allclose(without.step(0.0).currents,
+                    without.setup.gains.proportional @ reference, rtol=1e-12)

@@ -611,3 +611,19 @@ def test_full_scale_bound_is_finite_and_documented():
     assert q31.unsaturated < 1e-4 and q15.unsaturated < 0.1 * law.max_current
     assert q31.saturated > q31.unsaturated
     assert set(full_scale_peaks(law, scale_law(law, 'q15'))) >= {'speed', 'integrator'}
+
+
+def test_a_design_with_dry_friction_feedforward_is_refused(tmp_path, capsys):
+    """The export has no dry-friction feedforward: such a config stops with one line, exit 2."""
+    import yaml
+
+    from conftest import REPORT_CONFIG
+    from ssl_omni_sim.cli.main import main
+
+    document = yaml.safe_load(open(REPORT_CONFIG, encoding='utf-8'))
+    document['/**']['ros__parameters']['motor']['coulomb_friction'] = 0.002
+    config = tmp_path / 'dry.yaml'
+    config.write_text(yaml.safe_dump(document), encoding='utf-8')
+    assert main(['firmware', '--config', str(config), '--out', str(tmp_path)]) == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 1 and 'dry-friction feedforward' in error[0], error

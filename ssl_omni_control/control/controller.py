@@ -40,7 +40,7 @@ from ssl_omni_control.control.lqr import design_lqr
 from ssl_omni_control.control.reference import (ReferenceLimits, ReferenceShaper, wheel_reference,
                                                 WheelReference)
 from ssl_omni_control.control.siso import design_siso
-from ssl_omni_control.model.dynamics import OmniModel
+from ssl_omni_control.model.dynamics import coulomb_torque, OmniModel
 from ssl_omni_control.model.schema import OmniParams
 
 
@@ -53,6 +53,9 @@ SLIP_FLAG_FACTOR = 5.0
 #: A wheel accelerating faster than this many times what the reference limits let the body
 #: ask of it is spinning up on its own (slipping, or off the floor).
 SPIN_UP_FACTOR = 1.5
+#: Wheel speed [rad/s] over which the feedforward's dry friction T_c tanh(omega / this)
+#: builds up (the plant's plant.coulomb_speed default).
+COULOMB_FEEDFORWARD_SPEED = 0.1
 #: Two wheel_states further apart than this [s] give no wheel acceleration (a gap, a restart).
 MAX_SPIN_UP_INTERVAL = 0.02
 #: The time [s] of the largest speed error the integrators may hold when a design's output is
@@ -293,6 +296,11 @@ class OmniController:
         self._feedback_timeout = controller.feedback_timeout
         self._max_current = setup.params.motor.max_current
         self._max_feedback_speed = max_feedback_speed(setup.params, self.model)
+        # Dry friction in the feedforward, when the config gives it: T_c tanh(w_ref / w_c) /
+        # k_j, nonlinear, so added after the law's product (and kept out of the delay states).
+        torque = coulomb_torque(setup.params.motor, setup.params.wheel)
+        self._coulomb_gain = (torque / self.model.k_j
+                              if controller.feedforward and torque > 0.0 else 0.0)
         self._setup = setup
 
     @property
@@ -489,6 +497,11 @@ class OmniController:
             self._shaper.reset(self.model.body_twist(self._feedback))
         reference = self._reference(self._shaper.step_twist(target, self._period))
         product = self._gain @ self._state
+        if self._coulomb_gain:
+            dry = self._coulomb_gain * np.tanh(self._references[:self._count]
+                                               / COULOMB_FEEDFORWARD_SPEED)
+            product[:self._count] += dry
+            product[2 * self._count:] += dry
         currents = product[:self._count]
         values = currents.tolist()
         largest = max(max(values), -min(values))

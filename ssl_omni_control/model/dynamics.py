@@ -59,6 +59,18 @@ def equivalent_damping(motor: MotorParams, wheel: WheelParams) -> float:
             + wheel.viscous_friction)
 
 
+def coulomb_torque(motor: MotorParams, wheel: WheelParams) -> float:
+    """
+    Return T_c = N eta T_m + T_w [N*m], the dry friction torque at the wheel.
+
+    The motor's Coulomb torque T_m (``motor.coulomb_friction``, at its shaft) reaches the wheel
+    through the gear as the viscous one does (eq. 20), the axle's T_w
+    (``wheel.coulomb_friction``) as it is. Beyond the report (its future work).
+    """
+    return (motor.gear_ratio * motor.gear_efficiency * motor.coulomb_friction
+            + wheel.coulomb_friction)
+
+
 def current_gain(motor: MotorParams) -> float:
     """Return k_j = N eta K [N*m/A], wheel torque per ampere (eqs. 20, 21)."""
     return motor.gear_ratio * motor.gear_efficiency * motor.torque_constant

@@ -34,7 +34,7 @@ import numpy as np
 
 from ssl_omni_control.control.controller import ControllerSetup
 from ssl_omni_control.control.lqr import range_basis
-from ssl_omni_control.model.dynamics import OmniModel
+from ssl_omni_control.model.dynamics import coulomb_torque, OmniModel
 
 #: Entries of E - I (or E - U Uᵀ) below this are rounding of the design (float64).
 STRUCTURE_TOLERANCE = 1e-9
@@ -175,10 +175,14 @@ def firmware_law(setup: ControllerSetup, model: OmniModel) -> FirmwareLaw:
     ValueError
         If the error map is neither the identity nor U Uᵀ, or the reduced form does not
         reproduce the controller's K_p E and K_i on range(E) (a design this export does not
-        know).
+        know), or the feedforward has dry friction (not exported).
 
     """
     gains, params = setup.gains, setup.params
+    if params.controller.feedforward and coulomb_torque(params.motor, params.wheel) > 0.0:
+        raise ValueError('motor.coulomb_friction, wheel.coulomb_friction: the firmware export '
+                         'has no dry-friction feedforward yet; set both to 0 (or '
+                         'controller.feedforward: false) to export')
     count = model.wheel_count
     error_map = np.asarray(gains.error_map)
     if _is_identity(error_map):
