@@ -23,8 +23,8 @@ import pytest
 
 from ssl_omni_control.model.dynamics import OmniModel
 from ssl_omni_control.model.envelope import (compute_envelope, direction_angles, FLOOR,
-                                             max_accelerations, ROTATION, STANDARD_GRAVITY,
-                                             travel_directions, wheel_loads)
+                                             max_accelerations, ROTATION, travel_directions,
+                                             wheel_loads)
 from ssl_omni_sim.plant.omni_plant import OmniPlant
 from ssl_omni_sim.studies.config import load_params, params_from_flat
 
@@ -32,6 +32,8 @@ ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
 
 # The defaults of MODEL_NOTES, written out (SI units).
 MASS, INERTIA, RADIUS, DISTANCE = 2.5, 0.008, 0.028, 0.080
+#: floor.gravity, its default [m/s²].
+STANDARD_GRAVITY = 9.81
 K, R, J_M, B_M, N, ETA = 0.0360, 0.942, 1.35e-5, 7e-6, 3.5, 0.9
 J_W, B_W = 2e-5, 5e-5
 I_MAX, V_S = 5.0, 24.0
@@ -520,3 +522,31 @@ def test_cli_missing_config_and_missing_mu_value(tmp_path):
     assert no_value.returncode == 2
     assert len(no_value.stderr.splitlines()) == 1
     assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize('layout', ['report', 'asymmetric'])
+def test_floor_limit_with_load_transfer_is_the_floor_models(layout):
+    """
+    In 16 directions the envelope's floor limit (an LP over currents, the wheels' inertia in)
+    equals the FloorModel's best split (an LP over forces), which the controller uses.
+    """
+    from ssl_omni_control.model.floor import FloorModel
+
+    params = params_from_flat(layout_flat(layout, **{'robot.com_offset': [0.006, -0.004]}))
+    angles = direction_angles(16)
+    envelope = compute_envelope(params, mu=0.8, directions=angles, load_share='transfer')
+    model = OmniModel(params)
+    floor = FloorModel(model)
+    big = 50.0          # asked far beyond the floor: the scale gives the limit
+    for angle, limit in zip(angles, envelope.floor_limited_acceleration):
+        wanted = model.D @ (big * np.array([math.cos(angle), math.sin(angle), 0.0]))
+        best = big * floor.traction_scale(wanted, np.zeros(3), vectoring=True)
+        assert limit == pytest.approx(best, rel=1e-6), math.degrees(angle)
+    static = compute_envelope(params, mu=0.8, directions=angles, load_share='static')
+    change = envelope.floor_limited_acceleration / static.floor_limited_acceleration - 1.0
+    if layout == 'asymmetric':
+        # Load transfer moves the limit by up to a fifth: front wheels unloaded forward.
+        assert np.max(np.abs(change)) > 0.05
+    else:
+        # The square layout's best split moves force with the load: the limit stays.
+        assert np.max(np.abs(change)) < 1e-6

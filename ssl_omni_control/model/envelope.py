@@ -33,9 +33,12 @@ Floor limit (``mu``)
     axis, otherwise the loads of a 4-wheel robot are statically indeterminate). It matters when
     the centre of mass is offset, and also when the wheels' centroid is not at the reference
     point: with front wheels at ±60° and rear at ±135° the front wheels carry 17 % more than
-    m g / 4. Both ignore the load transfer under acceleration (the CM height is not a
-    parameter). With both the current and the floor constraints the maximum is again an LP:
-    ``floor_limited_acceleration``.
+    m g / 4. Both ignore the load transfer under acceleration. ``'transfer'`` adds it: the
+    static loads plus what the acceleration moves (``floor.cm_height``), the loads of
+    :class:`~ssl_omni_control.model.floor.FloorModel` that the plant and the controller's
+    traction limit use; the loads are then affine in s. The weight is ``m floor.gravity``.
+    With both the current and the floor constraints the maximum is again an LP:
+    ``floor_limited_acceleration`` (the best split of the wheel forces, not eq. (21)'s).
 
 Top speed (supply voltage)
     The steady state of eq. (25), ``C_v omega = k_v V`` with ``|V_i| <= V_s`` (back-EMF of the
@@ -55,15 +58,15 @@ import numpy as np
 from scipy.sparse import coo_matrix
 
 from ssl_omni_control.model.dynamics import OmniModel
+from ssl_omni_control.model.floor import FloorModel
 from ssl_omni_control.model.params import MotorParams
 from ssl_omni_control.model.schema import OmniParams
 
 #: Standard gravity g [m/s²].
-STANDARD_GRAVITY = 9.80665
 #: Directions of :func:`compute_envelope` by default: every 5°.
 DEFAULT_DIRECTION_COUNT = 72
 #: Ways to share the weight between the wheels (see the module docstring).
-LOAD_SHARES = ('equal', 'static')
+LOAD_SHARES = ('equal', 'static', 'transfer')
 #: The rotation twist direction ``[0, 0, 1]``: spin about the reference point.
 ROTATION = np.array([0.0, 0.0, 1.0])
 #: Relative margin under which a constraint is said not to limit (the LP solves to ~1e-9).
@@ -157,11 +160,11 @@ def wheel_loads(params: OmniParams, load_share: str = 'equal') -> np.ndarray:
 
     """
     robot = params.robot
-    weight = robot.mass * STANDARD_GRAVITY
+    weight = robot.mass * params.floor.gravity
     count = robot.wheel_count
     if load_share == 'equal':
         return np.full(count, weight / count)
-    if load_share != 'static':
+    if load_share not in ('static', 'transfer'):
         raise ValueError(f"load_share must be one of {', '.join(LOAD_SHARES)}, "
                          f'got {load_share!r}')
     angles = np.asarray(robot.wheel_angles)
@@ -189,6 +192,7 @@ def _block_diagonal(blocks: np.ndarray) -> coo_matrix:
 
 def max_accelerations(model: OmniModel, twists: np.ndarray, *, current_bound: float,
                       floor_torque_limits: Optional[np.ndarray] = None,
+                      floor_limit_slopes: Optional[np.ndarray] = None,
                       ) -> Tuple[np.ndarray, np.ndarray]:
     """
     Return the largest acceleration from rest along each twist direction, and its currents.
@@ -197,7 +201,9 @@ def max_accelerations(model: OmniModel, twists: np.ndarray, *, current_bound: fl
 
         maximise s  subject to  (D + J_eq/r² MᵀM) s u = (k_j/r) Mᵀ j,  |j_i| <= current_bound
                                 and, with floor_torque_limits, |k_j j_i - J_eq (M_i u) s/r|
-                                <= floor_torque_limits[i]   (|tau_i| <= mu N_i r, eq. 20)
+                                <= floor_torque_limits[i] + s floor_limit_slopes[k, i]
+                                (|tau_i| <= mu N_i r, eq. 20; the slopes, shape (K, n), are
+                                the load transfer of direction k per unit s)
 
     The K programs are independent; they are solved as one block-diagonal LP (HiGHS), whose
     optimum is every block's optimum.
@@ -227,7 +233,13 @@ def max_accelerations(model: OmniModel, twists: np.ndarray, *, current_bound: fl
         torque = np.zeros((count, wheels, width))
         torque[:, :, 0] = -(model.J_eq / radius) * (twists @ model.M.T)
         torque[:, :, 1:] = model.k_j * np.eye(wheels)
-        inequality = _block_diagonal(np.concatenate((torque, -torque), axis=1)).tocsr()
+        opposite = -torque
+        if floor_limit_slopes is not None:
+            slopes = np.broadcast_to(np.asarray(floor_limit_slopes, dtype=float),
+                                     (count, wheels))
+            torque[:, :, 0] -= slopes
+            opposite[:, :, 0] -= slopes
+        inequality = _block_diagonal(np.concatenate((torque, opposite), axis=1)).tocsr()
         upper = np.tile(np.concatenate((limits, limits)), count)
     # Imported here: ssl_omni builds every subcommand's parser, so importing this module must
     # stay cheap for the others; scipy.optimize alone takes ~0.1 s.
@@ -283,6 +295,7 @@ class Envelope:
     speed_limited_by: str
     load_share: str
     wheel_loads: np.ndarray
+    gravity: float
     mu: Optional[float] = None
     floor_limited_acceleration: Optional[np.ndarray] = None
     floor_currents: Optional[np.ndarray] = None
@@ -363,9 +376,14 @@ def compute_envelope(params: OmniParams, *, mu: Optional[float] = None,
     limited_by = [bound_by] * twists.shape[0]
     if mu is not None:
         force_limits = mu * loads
+        slopes = None
+        if load_share == 'transfer':
+            # dN/ds along each direction: the transfer of the body's force D u (from rest).
+            transfer = FloorModel(model).transfer
+            slopes = mu * model.wheel_radius * (twists @ model.D)[:, :2] @ transfer.T
         floor_best, floor_currents = max_accelerations(
             model, twists, current_bound=bound,
-            floor_torque_limits=force_limits * model.wheel_radius)
+            floor_torque_limits=force_limits * model.wheel_radius, floor_limit_slopes=slopes)
         limited_by = [FLOOR if floor < motor * (1.0 - LIMIT_RTOL) else bound_by
                       for floor, motor in zip(floor_best, motor_best)]
         figures = {
@@ -384,6 +402,6 @@ def compute_envelope(params: OmniParams, *, mu: Optional[float] = None,
         rotation_currents=_frozen(motor_currents[-1]), top_angular_speed=float(speeds[-1]),
         current_limit=float(bound), current_limited_by=bound_by,
         wheel_speed_limit=float(speed_limit), speed_limited_by=speed_by,
-        load_share=load_share, wheel_loads=_frozen(loads),
+        load_share=load_share, wheel_loads=_frozen(loads), gravity=params.floor.gravity,
         acceleration_limited_by=tuple(limited_by[:-1]),
         angular_acceleration_limited_by=limited_by[-1], **figures)

@@ -42,9 +42,10 @@ def add_parser(commands) -> argparse.ArgumentParser:
     parser.add_argument('--config', required=True, metavar='FILE', help='ROS 2 params file')
     parser.add_argument('--mu', type=finite_positive, metavar='MU',
                         help='floor friction coefficient: add the floor limit (e.g. 0.8)')
-    parser.add_argument('--load-share', choices=LOAD_SHARES, default='equal',
-                        help="normal load per wheel: 'equal' m g / n (default) or 'static' "
-                             '(statics of the layout and robot.com_offset)')
+    parser.add_argument('--load-share', choices=LOAD_SHARES, default='transfer',
+                        help="normal load per wheel: 'equal' m g / n, 'static' (statics of "
+                             "the layout and robot.com_offset) or 'transfer' (static plus the "
+                             'load transfer of the acceleration, floor.cm_height; default)')
     parser.add_argument('--step', type=_table_step, default=DEFAULT_TABLE_STEP_DEG,
                         metavar='DEG', help='direction step of the table and JSON '
                                             f'(default {DEFAULT_TABLE_STEP_DEG:g} deg)')

@@ -10,7 +10,7 @@ import math
 import os
 from typing import Any, Dict
 
-from ssl_omni_control.model.envelope import CURRENT, Envelope, STANDARD_GRAVITY
+from ssl_omni_control.model.envelope import CURRENT, Envelope
 from ssl_omni_control.model.params import MotorParams
 from ssl_omni_control.model.schema import OmniParams
 
@@ -104,7 +104,7 @@ def envelope_json(envelope: Envelope, params: OmniParams, config: str) -> Dict[s
         'config': config,
         'wheel_count': params.robot.wheel_count,
         'wheel_angles_deg': [math.degrees(a) for a in params.robot.wheel_angles],
-        'gravity': STANDARD_GRAVITY,
+        'gravity': envelope.gravity,
         'controller_limits': {
             'max_linear_acceleration': controller.max_linear_acceleration,
             'max_linear_velocity': controller.max_linear_velocity,
@@ -133,7 +133,7 @@ def write_envelope_plot(envelope: Envelope, params: OmniParams, config: str, pat
              f'm = {robot.mass:g} kg, r = {robot.wheel_radius:g} m']
     if envelope.mu is not None:
         notes.append(f'floor: each wheel |F_i| <= mu N_i, {envelope.load_share} load shares '
-                     f'of m g = {robot.mass * STANDARD_GRAVITY:.1f} N')
+                     f'of m g = {robot.mass * envelope.gravity:.1f} N')
     else:
         notes.append('floor friction not included (ssl_omni envelope --mu MU, e.g. 0.8)')
     plot_envelope(
