@@ -587,3 +587,14 @@ def test_feedforward_carries_the_dry_friction_the_config_gives():
     without.set_command([1.0, 0.5, 2.0], 0.0)
     assert_allclose(without.step(0.0).currents,
                     without.setup.gains.proportional @ reference, rtol=1e-12)
+
+
+def test_the_shapers_float_velocity_product_is_e3s():
+    """The shaper's float c(v_r) equals dynamics.velocity_product_body (with a CM offset)."""
+    from ssl_omni_control.model.dynamics import velocity_product_body
+
+    _, model = make(**{'robot.com_offset': [0.01, -0.02]})
+    shaper = ReferenceShaper(model, _limits(model))
+    for twist in ((1.0, -0.5, 3.0), (0.0, 2.0, -7.0), (-1.2, 0.3, 0.0)):
+        assert_allclose(shaper._velocity_product(twist),
+                        velocity_product_body(np.array(twist), 2.5, (0.01, -0.02)), rtol=1e-14)

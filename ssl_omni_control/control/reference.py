@@ -28,7 +28,7 @@ import math
 from typing import NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
-from ssl_omni_control.model.dynamics import OmniModel, velocity_product_body
+from ssl_omni_control.model.dynamics import OmniModel
 from ssl_omni_control.model.floor import FloorModel
 from ssl_omni_control.model.schema import OmniParams
 
@@ -153,6 +153,7 @@ class ReferenceShaper:
         self._rows = _WheelRows(model)
         robot = model.params.robot
         self._inertia = model.D
+        self._inertia_rows = tuple(tuple(float(x) for x in row) for row in model.D)
         self._mass, self._com_offset = robot.mass, robot.com_offset
         #: blockdiag((1/r) M, (1/r) M): [twist; rate] to [omega_ref; omega_ref'] (eq. 6).
         self.wheel_map = np.kron(np.eye(2), model.M / model.wheel_radius)
@@ -220,14 +221,27 @@ class ReferenceShaper:
     def _traction_share(self, twist: Twist, ground: Twist, turn: Tuple[float, float],
                         period: float) -> float:
         """Return the share of the acceleration ``ground`` / period the floor carries."""
-        wanted = np.array(ground) / period
-        turning = np.array((turn[0] / period, turn[1] / period, 0.0))
-        # W = D v_r' + c(v_r) with v_r' = wanted - turning: s D wanted + (c - D turning).
-        per_unit = self._inertia @ wanted
-        fixed = (velocity_product_body(np.array(twist), self._mass, self._com_offset)
-                 - self._inertia @ turning)
-        return self._limits.floor.traction_scale(per_unit, fixed,
-                                                 vectoring=self._limits.vectoring)
+        # W = D v_r' + c(v_r) with v_r' = wanted - turning, i.e. s D wanted + (c - D turning);
+        # first, in floats, whether the floor carries all of it (the common case).
+        wanted = (ground[0] / period, ground[1] / period, ground[2] / period)
+        rate = (wanted[0] - turn[0] / period, wanted[1] - turn[1] / period, wanted[2])
+        rows = self._inertia_rows
+        whole = [a * rate[0] + b * rate[1] + c * rate[2] + product
+                 for (a, b, c), product in zip(rows, self._velocity_product(twist))]
+        floor = self._limits.floor
+        if floor.carries(whole):
+            return 1.0
+        per_unit = self._inertia @ np.array(wanted)
+        return floor.traction_scale(per_unit, np.array(whole) - per_unit,
+                                    vectoring=self._limits.vectoring)
+
+    def _velocity_product(self, twist: Twist) -> Tuple[float, float, float]:
+        """Return c(v_r) of MODEL_NOTES E3 in floats (as ``velocity_product_body``)."""
+        v, v_n, omega = twist
+        x_cm, y_cm = self._com_offset
+        mass = self._mass
+        return (-mass * omega * (v_n + omega * x_cm), mass * omega * (v - omega * y_cm),
+                mass * omega * (x_cm * v + y_cm * v_n))
 
     def step(self, command: Sequence[float], period: float) -> WheelReference:
         """Advance by ``period`` [s] towards ``command``; return the sample with wheel terms."""

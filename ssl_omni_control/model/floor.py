@@ -65,6 +65,39 @@ class FloorModel:
         self.free_forces = null_space(model.M.T)
         self._inertia = model.D
         self._model = model
+        # The same maps as plain floats, for carries(): a control step's check.
+        self._rows = tuple((tuple(map(float, forces)), float(rest), tuple(map(float, moved)))
+                           for forces, rest, moved in zip(self.allocation, self.static_loads,
+                                                          self.transfer))
+
+    def _plain_scale_floats(self, per_unit, fixed) -> float:
+        """Return :func:`_plain_scale` of W = s W_1 + W_0 in floats (a control step's cost)."""
+        mu = self.mu
+        low, high = 0.0, 1.0
+        for (gx, gy, gt), rest, (tx, ty) in self._rows:
+            f1 = gx * per_unit[0] + gy * per_unit[1] + gt * per_unit[2]
+            f0 = gx * fixed[0] + gy * fixed[1] + gt * fixed[2]
+            c1 = mu * (tx * per_unit[0] + ty * per_unit[1])
+            c0 = mu * (rest + tx * fixed[0] + ty * fixed[1])
+            slack = _FEASIBILITY_TOLERANCE * (abs(c0) + abs(f0) + 1.0)
+            for a, b in ((f1 - c1, c0 - f0 + slack), (-f1 - c1, c0 + f0 + slack)):
+                if a > 0.0:
+                    high = min(high, b / a)
+                elif a < 0.0:
+                    low = max(low, b / a)
+                elif b < 0.0:
+                    return 0.0
+        return max(high, 0.0) if low <= high else 0.0
+
+    def carries(self, wrench) -> bool:
+        """Return whether every wheel keeps traction, |f_i| <= mu N_i, for ``wrench`` (floats)."""
+        fx, fy, torque = wrench
+        mu = self.mu
+        for (gx, gy, gt), rest, (tx, ty) in self._rows:
+            force = gx * fx + gy * fy + gt * torque
+            if abs(force) > mu * (rest + tx * fx + ty * fy):
+                return False
+        return True
 
     def loads(self, force: np.ndarray) -> np.ndarray:
         """Return the normal loads N [N], shape (n,), for the horizontal force [F_x, F_y] [N]."""
@@ -95,6 +128,10 @@ class FloorModel:
         """
         w1 = np.asarray(wrench_per_unit, dtype=float)
         w0 = np.asarray(wrench_fixed, dtype=float)
+        if self.carries((w1 + w0).tolist()):
+            return 1.0
+        if not vectoring or self.free_forces.shape[1] == 0:
+            return self._plain_scale_floats(w1.tolist(), w0.tolist())
         f1, f0 = self.allocation @ w1, self.allocation @ w0
         n1 = self.transfer @ w1[:2]
         n0 = self.static_loads + self.transfer @ w0[:2]
