@@ -22,7 +22,8 @@ ANGULAR_ACCELERATION = 40.0
 
 
 def _params(layout, **overrides):
-    """Return the parameters of ``layout``; the floor's traction limit off unless asked.
+    """
+    Return the parameters of ``layout``; the floor's traction limit off unless asked.
 
     These tests check how the loop follows the reference the acceleration limits shape; the
     floor's own limit is tested in :func:`test_a_forward_step_ramps_at_the_floors_limit`.

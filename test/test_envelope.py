@@ -527,8 +527,10 @@ def test_cli_missing_config_and_missing_mu_value(tmp_path):
 @pytest.mark.parametrize('layout', ['report', 'asymmetric'])
 def test_floor_limit_with_load_transfer_is_the_floor_models(layout):
     """
-    In 16 directions the envelope's floor limit (an LP over currents, the wheels' inertia in)
-    equals the FloorModel's best split (an LP over forces), which the controller uses.
+    In 16 directions the envelope's floor limit is the FloorModel's best split.
+
+    One is an LP over currents with the wheels' inertia in, the other an LP over forces (what
+    the controller uses).
     """
     from ssl_omni_control.model.floor import FloorModel
 
