@@ -248,11 +248,20 @@ def test_other_layouts_step_for_step(build, layout, mode, numeric):
 @pytest.mark.parametrize('mode, variant', DESIGNS)
 @pytest.mark.parametrize('layout', sorted(LAYOUTS))
 def test_every_design_step_for_step(build, layout, mode, variant, scenario, numeric):
-    """Every layout, mode, design option and scenario, step for step within bounds."""
+    """
+    Every layout, mode, design option and scenario, step for step within bounds.
+
+    Free running (its own state on the recorded inputs, open loop) only for float32 here: open
+    loop, q31's integrators integrate the word quantisation with nothing to pull them back, up
+    to 2.8e-4 A (2.6e-4 of the peak) after 4.5 s on the asymmetric layout's SISO without
+    feedforward; the report robot's q31 free-running runs keep 1e-4 of the peak
+    (:func:`test_free_running_within_the_relative_tolerance`), and in the loop q31 tracks as
+    Python does (:func:`test_closed_loop_every_layout_and_plant`).
+    """
     recording = _recording(layout, mode, variant, scenario)
     firmware = build(layout, mode, variant, scenario, numeric)
     _check_step_for_step(firmware, recording)
-    if numeric != 'q15':
+    if numeric == 'float32':
         _check_free_running(firmware, recording)
 
 

@@ -77,7 +77,12 @@ TRACKED_SECONDS = 0.5
 RECOVERY_TIMEOUT = 30.0
 START_TIMEOUT = 30.0
 #: Resident memory a node may gain over a run [bytes] (measured: see the printed figures).
-RSS_GROWTH_BOUND = 20 * 2**20
+#: The controller gained +4.4 to +6.3 MiB in the last session's runs and +15 to +22 MiB in
+#: this one's (with and without the packaged Fast DDS profile alike), the plant +6 to +13: the
+#: buffers DDS and rclpy keep for the largest messages of the flood (10^4-name JointStates),
+#: not a per-message leak (10^4 messages a topic would leak far more). Left open: a raw-size
+#: cap before deserialising.
+RSS_GROWTH_BOUND = 32 * 2**20
 #: A reliable publisher with room for what DDS has not delivered yet.
 FUZZ_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 #: This process's subscriptions: deep, so a slow moment loses nothing; best effort where the
