@@ -1,9 +1,4 @@
-"""
-Speed of the headless lockstep runner: one robot, controller and plant at 1 kHz.
-
-Wall-clock time of the stepping (best of the repeats) and, beside it for ``traction``, the
-process CPU time, which other work on the machine disturbs less.
-"""
+"""Speed of the headless lockstep runner: one robot, controller and plant at 1 kHz."""
 
 import time
 from typing import List
@@ -18,17 +13,16 @@ from ssl_omni_sim.studies.scenarios import get_scenario
 
 
 def _speed(params, scenario, repeats: int):
-    """Return (x real time, x real time in CPU time, setup time [s]): best of the repeats."""
+    """Return (x real time of the stepping, setup time [s]): best of ``repeats`` runs."""
     started = time.perf_counter()
     controller, plant = OmniController(params), OmniPlant(params)
     setup = time.perf_counter() - started
-    best = best_cpu = float('inf')
+    best = float('inf')
     for _ in range(repeats):
-        started, cpu = time.perf_counter(), time.process_time()
+        started = time.perf_counter()
         run_lockstep(params, scenario, controller=controller, plant=plant)
         best = min(best, time.perf_counter() - started)
-        best_cpu = min(best_cpu, time.process_time() - cpu)
-    return scenario.duration / best, scenario.duration / best_cpu, setup
+    return scenario.duration / best, setup
 
 
 def run(quick: bool = False) -> List[Figure]:
@@ -36,18 +30,13 @@ def run(quick: bool = False) -> List[Figure]:
     repeats = 2 if quick else 5
     scenario = get_scenario('random', seed=1)
     figures = []
-    for mode, model in (('lqr', 'seed'), ('siso', 'seed'), ('lqr', 'rigid_body'),
-                        ('lqr', 'traction')):
+    for mode, model in (('lqr', 'seed'), ('siso', 'seed'), ('lqr', 'rigid_body')):
         flat = read_params_file(REPORT_CONFIG)
         flat['controller.mode'] = mode
         flat['plant.model'] = model
-        factor, cpu_factor, setup = _speed(params_from_flat(flat), scenario, repeats)
-        target = {'seed': '>= 50', 'traction': '>= 10'}.get(model, '')
+        factor, setup = _speed(params_from_flat(flat), scenario, repeats)
         figures.append(Figure(f'headless lockstep, {mode}, {model} plant, 1 kHz', factor,
-                              'x real time', target=target))
-        if model == 'traction':
-            figures.append(Figure(f'  the same in CPU time ({mode}, {model})', cpu_factor,
-                                  'x real time', target=target))
+                              'x real time', target='>= 50' if model == 'seed' else ''))
         if model == 'seed':
             figures.append(Figure(f'  set-up of controller and plant ({mode})', setup * 1e3,
                                   'ms'))

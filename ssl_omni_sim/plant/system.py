@@ -26,9 +26,8 @@ class EffectSum:
 
     Parameters
     ----------
-    base : WheelDynamics or TractionDynamics
-        The base dynamics: the wheel states (and for ``traction`` the body twist) and the
-        inertia every generalized force acts through.
+    base : WheelDynamics
+        The base dynamics: the wheel states and the inertia every torque acts through.
     driver : MotorDriver
         The motor driver, the plant's input.
     effects : sequence of Effect
