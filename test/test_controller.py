@@ -266,12 +266,12 @@ def test_linear_velocity_limit_keeps_direction():
 
 
 def test_centripetal_limit_scales_a_steady_arc():
-    """An arc at 3 m/s and 10 rad/s asks 30 m/s² of the floor: scaled whole to |w||v| = A."""
+    """An arc at 3 m/s and 10 rad/s asks 30 m/s² of the floor: scaled whole to 0.8 A."""
     _, model = make()
     limits = _limits(model, max_linear_velocity=4.0, max_angular_velocity=12.0)
     limited = limit_velocity(np.array([3.0, 0.0, 10.0]), limits, model)
-    assert_allclose(limited, np.array([3.0, 0.0, 10.0]) * math.sqrt(4.0 / 30.0), rtol=1e-12)
-    assert abs(limited[2]) * np.hypot(*limited[:2]) == pytest.approx(4.0, rel=1e-12)
+    assert_allclose(limited, np.array([3.0, 0.0, 10.0]) * math.sqrt(3.2 / 30.0), rtol=1e-12)
+    assert abs(limited[2]) * np.hypot(*limited[:2]) == pytest.approx(3.2, rel=1e-12)
 
 
 def test_wheel_speed_limit_scales_the_whole_twist():
@@ -349,7 +349,8 @@ def test_ground_acceleration_stays_within_the_limit_while_turning():
     assert np.max(np.linalg.norm(world, axis=1)) <= 4.0 * (1 + 0.01)
     assert np.max(np.linalg.norm(world, axis=1)) >= 4.0 * 0.99     # the limit was used
     steady = np.array(shaper.twist)
-    assert abs(steady[2]) * np.hypot(*steady[:2]) <= 4.0 * (1 + 1e-12)
+    assert abs(steady[2]) * np.hypot(*steady[:2]) <= 3.2 * (1 + 1e-12)
+    assert_allclose(steady, limit_velocity(command, limits, model), rtol=1e-9)   # on the arc
 
 
 def _controller(**overrides):

@@ -232,7 +232,7 @@ good_twists = st.tuples(st.floats(-1.5, 1.5), st.floats(-1.5, 1.5), st.floats(-4
 @settings(BASE, max_examples=20)
 @given(mode=st.sampled_from(['lqr', 'siso']), ops=operations(15), command=good_twists)
 def test_controller_tracks_after_bad_inputs(mode, ops, command):
-    """After any inputs, 1 s of good commands and feedback tracks the command again."""
+    """After any inputs, 2 s of good commands and feedback track the command again."""
     driver = Driver(mode)
     with warnings.catch_warnings():
         warnings.simplefilter('ignore', RuntimeWarning)
@@ -251,7 +251,9 @@ def test_controller_tracks_after_bad_inputs(mode, ops, command):
                 for _ in range(value):
                     driver.time += PERIOD
                     driver.core.step(driver.time)
-    twists = closed_loop(driver.core, OmniPlant(PARAMS[mode]), command, driver.time + PERIOD)
+    # 2 s: a fast arc takes up to 1.1 s to reach, its ground acceleration within the limit.
+    twists = closed_loop(driver.core, OmniPlant(PARAMS[mode]), command, driver.time + PERIOD,
+                         duration=2.0)
     # What the limits let through (a fast arc is scaled to the centripetal limit).
     assert_tracks(twists, limit_velocity(command, driver.core.setup.limits, MODEL))
 

@@ -8,7 +8,8 @@ The command [v, v_n, omega] (REP-103, base_link) passes, in order:
 2. the wheel-speed limit the supply voltage allows: if any wheel would turn faster than
    ``max_wheel_speed``, the whole twist is scaled down, so its direction never bends;
 3. the centripetal limit: a steady arc needs the ground acceleration |omega| |[v, v_n]|, so a
-   twist that would need more than max_linear_acceleration is scaled down as a whole;
+   twist that would need more than :data:`CENTRIPETAL_SHARE` of max_linear_acceleration is
+   scaled down as a whole (the rest of the budget steers the reference onto the arc);
 4. acceleration limits: the ground acceleration of base_link's origin, ``[v', v_n'] +
    omega x [v, v_n]`` (the centripetal term included, in base_link axes), by magnitude within
    max_linear_acceleration, and |omega'| <= max_angular_acceleration;
@@ -33,6 +34,11 @@ from ssl_omni_control.model.floor import FloorModel
 from ssl_omni_control.model.schema import OmniParams
 
 Twist = Tuple[float, float, float]
+
+#: The share of max_linear_acceleration a steady arc may take as centripetal acceleration. At
+#: the whole of it nothing is left to steer with: a reference on its way to a fast arc then
+#: settled off the arc (0.48 m/s off, on a spin at 3 rad/s), as the fuzzed cores found.
+CENTRIPETAL_SHARE = 0.8
 
 
 @dataclass(frozen=True)
@@ -133,8 +139,9 @@ def _limit_velocity(twist: Twist, limits: ReferenceLimits, rows: _WheelRows) -> 
     omega = min(max(omega, -limits.max_angular_velocity), limits.max_angular_velocity)
     v, v_n, omega = _scale((v, v_n, omega), limits.max_wheel_speed, rows)
     centripetal = abs(omega) * math.hypot(v, v_n)
-    if centripetal > limits.max_linear_acceleration:
-        factor = math.sqrt(limits.max_linear_acceleration / centripetal)
+    allowed = CENTRIPETAL_SHARE * limits.max_linear_acceleration
+    if centripetal > allowed:
+        factor = math.sqrt(allowed / centripetal)
         v, v_n, omega = v * factor, v_n * factor, omega * factor
     return (v, v_n, omega)
 
