@@ -240,7 +240,7 @@ class OmniController:
         self.slip_threshold = (SLIP_FLAG_FACTOR * params.floor.slip_velocity
                                / self.model.wheel_radius)
         self._spin_up_peak = np.zeros(count)
-        self._last_speeds: Optional[np.ndarray] = None
+        self._last_speeds = np.zeros(count)
         self._last_speeds_time = -math.inf
         setup = prepare_setup(params, self.model)
         self._shaper = ReferenceShaper(self.model, setup.limits)
@@ -419,7 +419,7 @@ class OmniController:
             np.maximum(self._spin_up_peak,
                        np.abs(self._feedback - self._last_speeds) / interval,
                        out=self._spin_up_peak)
-        self._last_speeds = self._feedback.copy()
+        self._last_speeds[:] = self._feedback
         self._last_speeds_time = time
 
     def spin_up_bound(self) -> np.ndarray:

@@ -25,7 +25,7 @@ from typing import Tuple
 import numpy as np
 from scipy.linalg import null_space
 from scipy.optimize import linprog
-from ssl_omni_control.model.dynamics import OmniModel, velocity_product_body
+from ssl_omni_control.model.dynamics import OmniModel
 
 #: Constraints within this (relative) are taken as met: the scale is exact to round-off.
 _FEASIBILITY_TOLERANCE = 1e-12
@@ -63,15 +63,18 @@ class FloorModel:
         self.allocation = model.M_pinv.T.copy()
         #: An orthonormal basis of null(Mᵀ) [1], shape (n, n - 3): forces that move nothing.
         self.free_forces = null_space(model.M.T)
-        self._inertia = model.D
-        self._model = model
         # The same maps as plain floats, for carries(): a control step's check.
         self._rows = tuple((tuple(map(float, forces)), float(rest), tuple(map(float, moved)))
                            for forces, rest, moved in zip(self.allocation, self.static_loads,
                                                           self.transfer))
 
-    def _plain_scale_floats(self, per_unit, fixed) -> float:
-        """Return :func:`_plain_scale` of W = s W_1 + W_0 in floats (a control step's cost)."""
+    def _plain_scale(self, per_unit, fixed) -> float:
+        """
+        Return max s in [0, 1] with every wheel within traction for W = s W_1 + W_0; 0 if none.
+
+        The forces of eq. (21): each wheel's ``±(f1 s + f0) <= mu (n1 s + n0)`` is an interval
+        of s; in floats, as a control step can afford it.
+        """
         mu = self.mu
         low, high = 0.0, 1.0
         for (gx, gy, gt), rest, (tx, ty) in self._rows:
@@ -103,13 +106,6 @@ class FloorModel:
         """Return the normal loads N [N], shape (n,), for the horizontal force [F_x, F_y] [N]."""
         return self.static_loads + self.transfer @ np.asarray(force, dtype=float)[:2]
 
-    def wrench(self, twist: np.ndarray, twist_rate: np.ndarray) -> np.ndarray:
-        """Return W = D v_r' + c(v_r) [N, N, N*m], what moving so asks of the wheels."""
-        robot = self._model.params.robot
-        return (self._inertia @ np.asarray(twist_rate, dtype=float)
-                + velocity_product_body(np.asarray(twist, dtype=float), robot.mass,
-                                        robot.com_offset))
-
     def wheel_forces(self, wrench: np.ndarray) -> np.ndarray:
         """Return the least-norm wheel forces f [N] with Mᵀ f = ``wrench`` (eq. 21's split)."""
         return self.allocation @ np.asarray(wrench, dtype=float)
@@ -130,37 +126,18 @@ class FloorModel:
         w0 = np.asarray(wrench_fixed, dtype=float)
         if self.carries((w1 + w0).tolist()):
             return 1.0
-        if not vectoring or self.free_forces.shape[1] == 0:
-            return self._plain_scale_floats(w1.tolist(), w0.tolist())
+        plain = self._plain_scale(w1.tolist(), w0.tolist())
+        if not vectoring or self.free_forces.shape[1] == 0 or plain >= 1.0:
+            return plain
         f1, f0 = self.allocation @ w1, self.allocation @ w0
         n1 = self.transfer @ w1[:2]
         n0 = self.static_loads + self.transfer @ w0[:2]
-        if not vectoring or self.free_forces.shape[1] == 0:
-            return _plain_scale(f1, f0, self.mu * n1, self.mu * n0)
-        return _vectoring_scale(f1, f0, self.mu * n1, self.mu * n0, self.free_forces)
-
-
-def _plain_scale(f1: np.ndarray, f0: np.ndarray, c1: np.ndarray, c0: np.ndarray) -> float:
-    """Return max s in [0, 1] with ``±(f1 s + f0) <= c1 s + c0`` for every row; 0 if none."""
-    # Each row: (±f1 - c1) s <= c0 ∓ f0, i.e. a s <= b: an interval of s per row.
-    a = np.concatenate((f1 - c1, -f1 - c1))
-    b = np.concatenate((c0 - f0, c0 + f0))
-    scale = np.abs(c0) + np.abs(f0) + 1.0
-    b = b + _FEASIBILITY_TOLERANCE * np.concatenate((scale, scale))
-    if np.any((a == 0.0) & (b < 0.0)):
-        return 0.0
-    upper, lower = a > 0.0, a < 0.0
-    high = min(1.0, float(np.min(b[upper] / a[upper]))) if np.any(upper) else 1.0
-    low = max(0.0, float(np.max(b[lower] / a[lower]))) if np.any(lower) else 0.0
-    return max(high, 0.0) if low <= high else 0.0
+        return _vectoring_scale(f1, f0, self.mu * n1, self.mu * n0, self.free_forces, plain)
 
 
 def _vectoring_scale(f1: np.ndarray, f0: np.ndarray, c1: np.ndarray, c0: np.ndarray,
-                     free: np.ndarray) -> float:
-    """Return max s in [0, 1] over t with ``|f1 s + f0 + Z t| <= c1 s + c0``; 0 if none."""
-    plain = _plain_scale(f1, f0, c1, c0)
-    if plain >= 1.0:
-        return 1.0
+                     free: np.ndarray, plain: float) -> float:
+    """Return max s in [0, 1] over t with ``|f1 s + f0 + Z t| <= c1 s + c0`` (else ``plain``)."""
     dimension = free.shape[1]
     # Variables x = [s, t]; rows ±(f1 s + f0 + Z t) - c1 s <= c0.
     rows = np.vstack((np.column_stack((f1 - c1, free)), np.column_stack((-f1 - c1, -free))))
