@@ -5,6 +5,9 @@ The steady command is 0.1 A per wheel in the forward sign pattern: the robot set
 inside the current-driven mode of the voltage-limited driver (the fast path of almost every
 step a controller sees). The watchdog is set out of reach so that one command holds for the
 whole run; the saturating figure (2 A, the voltage limit reached) shows the other fast path.
+``traction`` (issue 10: the floor contact on the Rosenbrock integrator) is timed steady and
+with a command that changes every step, as a controller's does (its per-command inputs and
+the contact's Jacobian are then redone as they must).
 """
 
 import sys
@@ -43,12 +46,20 @@ def _steps(plant: OmniPlant, current: float, seconds: float, saturated: bool) ->
     return rate
 
 
-def _command_and_step(plant: OmniPlant, current: float, seconds: float) -> float:
+def _command_and_step(plant: OmniPlant, current: float, seconds: float,
+                      changing: bool = False) -> float:
     """Return command+step pairs per second, the command renewed before every step."""
     currents = current * FORWARD
+    # A command that changes every step: ±1 % about the steady one, alternately.
+    wobble = [currents * (1.0 + 0.01 * sign) for sign in (1.0, -1.0)]
+    counter = [0]
 
     def work():
-        plant.command(currents)
+        if changing:
+            counter[0] ^= 1
+            plant.command(wobble[counter[0]])
+        else:
+            plant.command(currents)
         plant.step()
 
     for _ in range(WARM_UP_STEPS):
@@ -75,12 +86,19 @@ def run(quick: bool = False) -> List[Figure]:
     saturated = _steps(_plant(), SATURATING_CURRENT, seconds, True)
     ideal = _steps(_plant(driver='ideal_current'), STEADY_CURRENT, seconds, False)
     rigid = _steps(_plant(model='rigid_body'), STEADY_CURRENT, seconds, False)
+    traction = _steps(_plant(model='traction'), STEADY_CURRENT, seconds, False)
     loop = _command_and_step(_plant(), STEADY_CURRENT, seconds)
+    traction_loop = _command_and_step(_plant(model='traction'), STEADY_CURRENT, seconds,
+                                      changing=True)
     return [
         Figure('plant core step, seed, voltage_limited, 0.1 A steady', seed, 'steps/s'),
         Figure('plant core step, seed, voltage_limited, 2 A (voltage-limited)', saturated,
                'steps/s'),
         Figure('plant core step, seed, ideal_current, 0.1 A steady', ideal, 'steps/s'),
         Figure('plant core step, rigid_body, voltage_limited, 0.1 A steady', rigid, 'steps/s'),
+        Figure('plant core step, traction, voltage_limited, 0.1 A steady', traction, 'steps/s',
+               baseline=seed, baseline_name='seed, the same command'),
         Figure('plant core command+step loop, seed, voltage_limited', loop, 'steps/s'),
+        Figure('plant core command+step loop, traction, command changing every step',
+               traction_loop, 'steps/s'),
     ]

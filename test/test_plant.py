@@ -783,12 +783,12 @@ def test_an_integrator_that_does_not_apply_is_refused():
 
 SAMPLE_ARRAYS = ('wheel_speeds', 'measured_wheel_speeds', 'wheel_angles', 'commanded_currents',
                  'applied_currents', 'terminal_voltages', 'voltage_limited', 'body_twist',
-                 'pose')
+                 'pose', 'slip_speeds', 'normal_loads', 'true_twist', 'true_pose')
 #: Sample fields that are computed (the rest is exact: time, command, flags, counts).
 COMPUTED_FIELDS = ('wheel_speeds', 'measured_wheel_speeds', 'wheel_angles', 'applied_currents',
                    'terminal_voltages', 'body_twist', 'pose', 'null_space_speed',
                    'electrical_energy', 'copper_loss', 'friction_loss', 'gear_loss',
-                   'kinetic_energy')
+                   'kinetic_energy', 'normal_loads')
 ENERGY_FIELDS = ('electrical_energy', 'copper_loss', 'friction_loss')
 #: The two integrators agree to this fraction of each field's scale over a whole run.
 INTEGRATORS_AGREE = 1e-9

@@ -1,9 +1,11 @@
-"""The ``omni_plant`` node in-process: topics, clock, watchdog, reset and bad input."""
+"""The ``omni_plant`` node in-process: topics, clock, watchdog, reset, bad input, the floor."""
 
 import os
 import time
 
 from conftest import REPORT_CONFIG
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from msg_adapters import odometry_to_arrays
 from nav_msgs.msg import Odometry
 import numpy as np
 from numpy.testing import assert_allclose
@@ -28,9 +30,12 @@ class Peer(Node):
     def __init__(self, **kwargs):
         super().__init__('plant_test_peer', **kwargs)
         self.states, self.odometry, self.clock = [], [], []
+        self.truth, self.diagnostics = [], []
         self.create_subscription(JointState, 'wheel_states', self.states.append,
                                  qos_profile_sensor_data)
         self.create_subscription(Odometry, 'odom', self.odometry.append, 100)
+        self.create_subscription(Odometry, 'ground_truth', self.truth.append, 100)
+        self.create_subscription(DiagnosticArray, 'diagnostics', self.diagnostics.append, 10)
         self.create_subscription(Clock, '/clock', self.clock.append, QoSProfile(depth=100))
         self.currents = self.create_publisher(Float64MultiArray, 'wheel_current_commands', 1)
         self.reset = self.create_client(Trigger, 'omni_plant/reset')
@@ -41,12 +46,13 @@ class Peer(Node):
 
 
 @pytest.fixture
-def running():
+def running(request):
     """Yield (executor, plant node, peer), the plant running as fast as it can."""
+    extra = getattr(request, 'param', [])
     with ros_context() as context:
         node = OmniPlantNode(context=context, cli_args=[
             '--ros-args', '--params-file', REPORT_CONFIG,
-            '-p', 'plant.real_time_factor:=0.0', '-p', 'plant.odom_rate_hz:=100.0'])
+            '-p', 'plant.real_time_factor:=0.0', '-p', 'plant.odom_rate_hz:=100.0', *extra])
         peer = Peer(context=context)
         with executor_with(context, node, peer) as executor:
             yield executor, node, peer
@@ -131,3 +137,57 @@ def test_real_time_plant_never_runs_ahead_of_the_wall_clock():
     stamps = [_stamp(msg.clock) for msg in peer.clock[-20:]]
     assert_allclose(np.diff(stamps), 1e-3, rtol=0, atol=1e-9)
     assert 0.0 < simulated <= elapsed + 1e-3
+
+
+def _by_stamp(messages):
+    return {(m.header.stamp.sec, m.header.stamp.nanosec): m for m in messages}
+
+
+def test_ground_truth_is_odom_without_slip(running):
+    """seed: ground_truth has odom's stamps, frames, pose and twist."""
+    executor, node, peer = running
+
+    def driven():
+        peer.command([-2.0, -1.0, 2.0, 1.0])
+        return len(peer.truth) >= 20 and len(peer.odometry) >= 20
+
+    assert spin_until(executor, driven, timeout=30.0)
+    odometry, truth = _by_stamp(peer.odometry), _by_stamp(peer.truth)
+    shared = sorted(set(odometry) & set(truth))
+    assert len(shared) >= 15
+    for stamp in shared:
+        message = truth[stamp]
+        assert message.header.frame_id == 'odom' and message.child_frame_id == 'base_link'
+        for mine, theirs in zip(odometry_to_arrays(message), odometry_to_arrays(odometry[stamp])):
+            assert_allclose(mine, theirs, rtol=0.0, atol=0.0)
+
+
+@pytest.mark.parametrize('running', [['-p', 'plant.model:=traction',
+                                      '-p', 'floor.mu:=0.2']], indirect=True)
+def test_traction_ground_truth_leaves_odom_behind_and_diagnostics_say_why(running):
+    """Wheels spinning on a slippery floor: odom (the wheels) runs ahead of the truth."""
+    executor, node, peer = running
+    assert node.plant.integrator == 'rosenbrock'
+
+    def driven():
+        peer.command([-5.0, -5.0, 5.0, 5.0])
+        return len(peer.truth) >= 40
+
+    assert spin_until(executor, driven, timeout=60.0)
+    odometry, truth = _by_stamp(peer.odometry), _by_stamp(peer.truth)
+    stamp = max(set(odometry) & set(truth))
+    wheel_pose, wheel_twist = odometry_to_arrays(odometry[stamp])
+    true_pose, true_twist = odometry_to_arrays(truth[stamp])
+    assert wheel_twist[0] > 2.0 * true_twist[0] > 0.0      # the wheels spin, the body lags
+    assert wheel_pose[0] > true_pose[0] > 0.0
+    sample = node.last_sample
+    assert np.abs(sample.slip_speeds).min() > 0.1
+    status = node.diagnostics().status[0]
+    values = {item.key: item.value for item in status.values}
+    assert status.level == DiagnosticStatus.WARN and 'slipping' in status.message
+    assert values['model'] == 'traction' and int(values['slipping_steps']) > 0
+    assert len(values['normal_loads_n'].split(',')) == 4
+    assert values['lifted_wheels'] == '0' and values['lifted_steps_total'] == '0'
+    # The timer publishes them too, once a second of wall time.
+    assert spin_until(executor, lambda: len(peer.diagnostics) > 0, timeout=5.0)
+    assert peer.diagnostics[-1].status[0].name == 'omni_plant: floor contact'

@@ -3,21 +3,28 @@ The simulated plant: motor drivers, wheels and body of the robot (no ROS; numpy 
 
 ================ ========================================================== =============
 state            wheel speeds omega_w, wheel angles theta (not wrapped);    rad/s, rad
-                 pose ``[x, y, psi]`` of ``base_link`` in ``odom``           m, m, rad
-                 (REP-103/105); the energy books; simulated time            J, s
+                 for ``traction`` the body twist ``v_r`` of ``base_link``    m/s, rad/s
+                 (its own states); the pose ``[x, y, psi]`` of              m, m, rad
+                 ``base_link`` in ``odom`` (REP-103/105); the energy
+                 books; simulated time                                      J, s
 input            one current command per wheel, held for ``1 / rate_hz``    A
                  (zero-order hold); zero after ``plant.command_timeout``
 output           :class:`PlantSample` after each step
 ================ ========================================================== =============
 
 The right-hand side is a sum of effects (:mod:`ssl_omni_sim.plant.effects`): the base
-dynamics of eq. (21), the motor driver (``plant.driver``), for ``plant.model: rigid_body``
-the velocity-product term of MODEL_NOTES E3, and any effect given to the plant. Two
-integrators (:mod:`ssl_omni_sim.plant.integrators`): ``'exact'``, the per-mode exact
-zero-order hold with its proven fast step, when every effect is linear per mode (``seed``);
-``'general'``, integrating-factor RK4 on sub-steps of at most ``max_substep``, for any sum.
-The pose follows the body twist ``v_r = r M⁺ omega_w`` (eq. 7) on the SE(2) arc of each
-piece. Numerics, error bounds and cost: ``docs/plant_numerics.md``.
+dynamics of eq. (21) (``traction``: wheels and body with their own inertias, coupled by the
+floor contact), the motor driver (``plant.driver``), for ``plant.model: rigid_body`` the
+velocity-product term of MODEL_NOTES E3, dry friction when the configuration gives it, and
+any effect given to the plant. Three integrators (:mod:`ssl_omni_sim.plant.integrators`):
+``'exact'``, the per-mode exact zero-order hold with its proven fast step, when every effect
+is linear per mode (``seed``); ``'general'``, integrating-factor RK4 on sub-steps of at most
+``max_substep``, for any sum on the wheel states; ``'rosenbrock'``, adaptive linearly
+implicit sub-steps for stiff sums (``traction``'s contact), for any sum. Without slip the
+pose follows the body twist ``v_r = r M⁺ omega_w`` (eq. 7) on the SE(2) arc of each piece;
+with ``traction`` that is the wheel odometry (:attr:`PlantSample.pose`), and the true pose
+(:attr:`PlantSample.true_pose`) follows the body's own twist. Numerics, error bounds and
+cost: ``docs/plant_numerics.md``.
 
 A command with the wrong length or a non-finite value raises :class:`PlantInputError` and
 changes nothing. :meth:`OmniPlant.reset` resets the physical state only (the simulated time
@@ -34,18 +41,25 @@ import numpy as np
 from ssl_omni_control.model import se2
 from ssl_omni_control.model.dynamics import OmniModel
 from ssl_omni_control.model.schema import OmniParams
-from ssl_omni_sim.plant.effects import Effect, plant_effects
+from ssl_omni_sim.plant.effects import Effect, FloorContact, plant_effects
 from ssl_omni_sim.plant.integrators.common import StepResult
 from ssl_omni_sim.plant.integrators.exact import exact_applies, ExactIntegrator
 from ssl_omni_sim.plant.integrators.general import GeneralIntegrator
+from ssl_omni_sim.plant.integrators.rosenbrock import (EffectRates, RosenbrockIntegrator,
+                                                       RosenbrockStep)
+from ssl_omni_sim.plant.integrators.traction_rates import fusable, TractionRates
 from ssl_omni_sim.plant.layout import StateLayout
+from ssl_omni_sim.plant.loads import clamp_loads, RigidBodyLoads
 from ssl_omni_sim.plant.schema import PLANT_SCHEMA
 from ssl_omni_sim.plant.system import EffectSum
 
-#: Default longest sub-step of the general integrator [s].
+#: Default longest sub-step of the general and Rosenbrock integrators [s].
 DEFAULT_MAX_SUBSTEP = 1e-3
+#: Default local error tolerance of the Rosenbrock integrator, as a fraction of
+#: ``floor.slip_velocity`` (see :class:`OmniPlant`).
+DEFAULT_TOLERANCE = 0.01
 #: The integrators :class:`OmniPlant` offers.
-INTEGRATORS = ('auto', 'general', 'exact')
+INTEGRATORS = ('auto', 'general', 'exact', 'rosenbrock')
 
 _FLOAT64 = np.dtype(np.float64)
 _all = np.logical_and.reduce
@@ -82,9 +96,13 @@ class PlantSample(NamedTuple):
     voltage_limited : ndarray of bool, shape (n,)
         Whether the wheel was voltage-saturated at any time in the step.
     body_twist : ndarray, shape (3,)
-        ``[v, v_n, omega]`` in ``base_link`` at the end of the step [m/s, m/s, rad/s] (eq. 7).
+        ``r M⁺ omega_w`` [m/s, m/s, rad/s] in ``base_link`` at the end of the step (eq. 7):
+        the wheel odometry's twist. The body's own twist without slip (``seed``,
+        ``rigid_body``); with ``traction`` it is what the wheels say (see ``true_twist``).
     pose : ndarray, shape (3,)
-        ``[x, y, psi]`` of ``base_link`` in ``odom`` [m, m, rad]; psi in [-pi, pi].
+        ``[x, y, psi]`` of ``base_link`` in ``odom`` [m, m, rad], psi in [-pi, pi]: the
+        wheel odometry, ``r M⁺ Δtheta`` of the wheel angles on the SE(2) arc of each piece
+        (the true pose without slip; with ``traction`` it drifts as the wheels slip).
     null_space_speed : float
         ``|P omega_w|`` [rad/s]: wheel speed outside range(M) (MODEL_NOTES P2).
     watchdog_tripped : bool
@@ -98,7 +116,23 @@ class PlantSample(NamedTuple):
     kinetic_energy : float
         ``½ v_rᵀ D v_r + ½ J_eq |omega_w|²`` = ``½ omega_wᵀ H_j omega_w`` [J] at the end of
         the step. With the reset value :attr:`OmniPlant.initial_kinetic_energy`, the books
-        close: electrical = copper + friction + gear + (kinetic - initial).
+        close: electrical = copper + friction + gear + (kinetic - initial). With ``traction``
+        the friction book holds the floor's slip loss too (``Σ F_i s_i - Fr_i u_i``).
+    slip_speeds : ndarray, shape (n,)
+        ``s = r omega_w - M v_r`` [m/s] at the end of the step: zero without slip (``seed``,
+        ``rigid_body``).
+    normal_loads : ndarray, shape (n,)
+        Normal load of each wheel [N] at the end of the step, clamped at zero: with
+        ``traction`` the loads solved with the contact forces; otherwise FloorModel's loads
+        of the body acceleration the model's own equations give (``plant/loads.py``).
+    lifted_wheels : int
+        Wheels whose load was clamped at zero at the end of the step (lifting off).
+    true_twist : ndarray, shape (3,)
+        The body's own twist ``[v, v_n, omega]`` in ``base_link`` [m/s, m/s, rad/s]: the
+        ``body_twist`` states of ``traction``; ``body_twist`` itself without slip.
+    true_pose : ndarray, shape (3,)
+        The true ``[x, y, psi]`` of ``base_link`` in ``odom`` [m, m, rad], psi in [-pi, pi]:
+        the integral of ``true_twist``; ``pose`` itself without slip.
 
     """
 
@@ -120,6 +154,11 @@ class PlantSample(NamedTuple):
     friction_loss: float
     gear_loss: float
     kinetic_energy: float
+    slip_speeds: np.ndarray
+    normal_loads: np.ndarray
+    lifted_wheels: int
+    true_twist: np.ndarray
+    true_pose: np.ndarray
 
 
 class StepCounts(NamedTuple):
@@ -170,6 +209,17 @@ def _not_finite(array: np.ndarray, name: str) -> PlantInputError:
                            f'{bad.tolist()}')
 
 
+class SubstepCounts(NamedTuple):
+    """How the Rosenbrock integrator's sub-steps went since the plant was built."""
+
+    #: Sub-steps accepted by the error test.
+    accepted: int
+    #: Sub-steps rejected and tried again shorter.
+    rejected: int
+    #: Sub-steps accepted at the shortest length although the error test failed.
+    forced: int
+
+
 class OmniPlant:
     """
     The simulated robot: driver, wheels and body, stepped at ``plant.rate_hz``.
@@ -178,22 +228,31 @@ class OmniPlant:
     ----------
     params : OmniParams
         The plant's own configuration (it may differ from the controller's). ``params.plant``
-        selects the model, the driver, the rate, the noise and the watchdog.
+        selects the model, the driver, the rate, the noise and the watchdog; ``params.floor``
+        the floor of ``traction`` (and the loads every model reports).
     model : OmniModel, optional
         The model of ``params`` if already built; it must have been built from ``params``.
     max_substep : float, optional
-        Longest sub-step of the general integrator [s] (default 1 ms); unused by 'exact'.
-    integrator : {'auto', 'general', 'exact'}, optional
-        'auto' (default): 'exact' when every effect is linear per mode, else 'general'.
+        Longest sub-step of the general and Rosenbrock integrators [s] (default 1 ms); unused
+        by 'exact'.
+    integrator : {'auto', 'general', 'exact', 'rosenbrock'}, optional
+        'auto' (default): 'exact' when every effect is linear per mode, 'rosenbrock' for
+        ``traction`` (the body twist is a state of its own), else 'general'.
     effects : sequence of Effect, optional
         Effects added to those of ``params.plant`` (e.g.
         :class:`~ssl_omni_sim.plant.effects.DryFriction`); each is bound to this plant.
+    tolerance : float, optional
+        The Rosenbrock integrator's local error tolerance per sub-step, as a fraction of
+        ``floor.slip_velocity`` (default :data:`DEFAULT_TOLERANCE`): the error allowed is
+        that times ``slip_velocity`` on the body's speeds, ``slip_velocity / r`` on the
+        wheel speeds and ``slip_velocity / mean(l)`` on its spin (RMS over the states).
 
     Raises
     ------
     ValueError
-        If ``model`` does not belong to ``params``, ``max_substep`` is not > 0, the
-        integrator is unknown, or 'exact' is asked for effects that are not linear per mode.
+        If ``model`` does not belong to ``params``, ``max_substep`` or ``tolerance`` is not
+        > 0, the integrator is unknown, 'exact' is asked for effects that are not linear per
+        mode, or 'general' for ``traction``.
 
     Notes
     -----
@@ -203,7 +262,7 @@ class OmniPlant:
 
     def __init__(self, params: OmniParams, *, model: Optional[OmniModel] = None,
                  max_substep: float = DEFAULT_MAX_SUBSTEP, integrator: str = 'auto',
-                 effects: Sequence[Effect] = ()):
+                 effects: Sequence[Effect] = (), tolerance: float = DEFAULT_TOLERANCE):
         """Build the plant at rest at the origin, time 0, with no command (see the class)."""
         if model is None:
             model = OmniModel(params)
@@ -212,11 +271,16 @@ class OmniPlant:
         if not (isinstance(max_substep, (int, float)) and math.isfinite(max_substep)
                 and max_substep > 0.0):
             raise ValueError(f'max_substep must be a finite number > 0 s, got {max_substep!r}')
+        if not (isinstance(tolerance, (int, float)) and math.isfinite(tolerance)
+                and tolerance > 0.0):
+            raise ValueError(f'tolerance must be a finite number > 0, got {tolerance!r}')
         if integrator not in INTEGRATORS:
             raise ValueError(f'integrator must be one of {", ".join(INTEGRATORS)}, got '
                              f'{integrator!r}')
         self._integrator_choice = integrator
+        self._tolerance = float(tolerance)
         self._added_effects = tuple(effects)
+        self._velocity = None
         self._configure(params, model, max_substep)
         self._rng = np.random.default_rng(params.plant.noise_seed)
         self._step_index = 0
@@ -247,27 +311,68 @@ class OmniPlant:
         self._no_command = [0.0] * n
         self._shape = (n,)
         layout = system.layout
+        #: traction: the body twist is a state of its own, and the wheels may slip.
+        self._slipping = 'body_twist' in layout
+        self._contact = next((effect for effect in system.effects
+                              if isinstance(effect, FloorContact)), None)
+        self._rigid_loads = (None if self._slipping else
+                             RigidBodyLoads(model, plant.model == 'rigid_body'))
         self._extra_slice = slice(2 * n, layout.dynamic.stop)
         reason = exact_applies(system)
         choice = self._integrator_choice
         if choice == 'exact' and reason is not None:
             raise ValueError(f"integrator 'exact' does not apply to this plant: {reason}; use "
                              "'general' or 'auto'")
+        if choice == 'general' and self._slipping:
+            raise ValueError("integrator 'general' does not apply to plant.model traction "
+                             "(the body twist is a state of its own); use 'rosenbrock' or "
+                             "'auto'")
         self._exact: Optional[ExactIntegrator] = None
         self._general: Optional[GeneralIntegrator] = None
+        self._rosenbrock: Optional[RosenbrockIntegrator] = None
         if choice == 'exact' or (choice == 'auto' and reason is None):
-            self._exact = exact = ExactIntegrator(system, self._period, self._twist_map,
-                                                  self._projector)
+            self._exact = exact = ExactIntegrator(
+                system, self._period, self._twist_map, self._projector,
+                load_map=(self._rigid_loads.static_loads, self._rigid_loads.acceleration_map))
             self._z, self._z_state, self._z_input = exact.z, exact.z_state, exact.z_input
             self._blocks = exact.blocks
             self._buffer_pose = exact.buffer_pose
             self._buffer_exported = exact.buffer_exported
             self._buffer_quadratic = exact.buffer_quadratic
             self._all_current = exact.all_current
+        elif choice == 'rosenbrock' or (choice == 'auto' and self._slipping):
+            self._configure_rosenbrock(params, model, system, max_substep)
+            self._all_current = None
         else:
             self._general = GeneralIntegrator(system, self._period, max_substep)
             self._all_current = system.linear_mode(system.initial_mode())
         self._last_mode = self._all_current
+
+    def _configure_rosenbrock(self, params: OmniParams, model: OmniModel, system: EffectSum,
+                              max_substep: float) -> None:
+        """Build the Rosenbrock integrator and its tolerances (see the class)."""
+        layout = system.layout
+        coordinates = [block.name for block in layout.blocks
+                       if layout[block.name].start >= layout.velocity.stop
+                       and layout[block.name].stop <= layout.dynamic.stop]
+        if coordinates != ['wheel_angles']:
+            raise ValueError("integrator 'rosenbrock' keeps the wheel angles as the only "
+                             f'coordinates; the effects add {coordinates}')
+        velocity = layout.velocity
+        slip = params.floor.slip_velocity * self._tolerance          # [m/s] per sub-step
+        robot = params.robot
+        tolerance = np.full(velocity.stop - velocity.start, self._tolerance)
+        tolerance[layout['wheel_speeds']] = slip / robot.wheel_radius
+        if 'body_twist' in layout:
+            twist = layout['body_twist']
+            tolerance[twist] = (slip, slip, slip / float(np.mean(robot.wheel_distances)))
+        rates = TractionRates(system) if fusable(system) else EffectRates(system)
+        self._rosenbrock = RosenbrockIntegrator(rates, self._period, max_substep, tolerance)
+        # The floor at a state: the fused rates keep the contact they computed there.
+        self._floor_state = (rates.contact if isinstance(rates, TractionRates)
+                             else self._effect_floor_state)
+        self._speed_rows = layout['wheel_speeds']
+        self._twist_rows = layout['body_twist'] if self._slipping else None
 
     def update_params(self, params: OmniParams) -> None:
         """
@@ -281,10 +386,11 @@ class OmniPlant:
         Raises
         ------
         PlantInputError
-            If any other robot, motor, wheel or plant parameter differs; nothing changes.
+            If any other robot, motor, wheel, floor or plant parameter differs; nothing
+            changes.
 
         """
-        for section in ('robot', 'motor', 'wheel', 'plant'):
+        for section in ('robot', 'motor', 'wheel', 'floor', 'plant'):
             writable = {name.split('.', 1)[1] for name in PLANT_SCHEMA.runtime
                         if name.startswith(section + '.')}
             old, new = getattr(self._params, section), getattr(params, section)
@@ -321,18 +427,34 @@ class OmniPlant:
 
     @property
     def integrator(self) -> str:
-        """Return the integrator in use: ``'exact'`` or ``'general'``."""
-        return 'exact' if self._exact is not None else 'general'
+        """Return the integrator in use: ``'exact'``, ``'general'`` or ``'rosenbrock'``."""
+        if self._exact is not None:
+            return 'exact'
+        return 'rosenbrock' if self._rosenbrock is not None else 'general'
 
     @property
     def substep(self) -> float:
-        """Return the general integrator's sub-step [s] (the step itself for 'exact')."""
+        """
+        Return the general integrator's sub-step [s] (the step itself for 'exact').
+
+        For 'rosenbrock', the sub-step its controller proposes for the next step.
+        """
+        if self._rosenbrock is not None:
+            return self._rosenbrock.substep
         return self._period if self._general is None else self._general.substep
 
     @property
     def step_counts(self) -> StepCounts:
         """Return how many steps took the exact fast step and how many were located."""
         return StepCounts(self._fast_steps, self._located_steps)
+
+    @property
+    def substep_counts(self) -> SubstepCounts:
+        """Return the Rosenbrock integrator's sub-step counts (zeros for the others)."""
+        rosenbrock = self._rosenbrock
+        if rosenbrock is None:
+            return SubstepCounts(0, 0, 0)
+        return SubstepCounts(rosenbrock.accepted, rosenbrock.rejected, rosenbrock.forced)
 
     @property
     def period(self) -> float:
@@ -357,22 +479,36 @@ class OmniPlant:
     @property
     def state(self) -> np.ndarray:
         """Return the state vector of :attr:`layout` (integral blocks since the last reset)."""
-        state = self._system.layout.zeros()
-        n = self._count
-        state[:n], state[n:2 * n] = self._speeds, self._angles
-        state[self._extra_slice] = self._extra
-        state[self._system.layout.integral] = self._energy
+        layout = self._system.layout
+        state = layout.zeros()
+        state[layout['wheel_speeds']] = self._speeds
+        state[layout['wheel_angles']] = self._angles
+        if self._rosenbrock is not None:
+            state[layout.velocity] = self._velocity
+        else:
+            state[self._extra_slice] = self._extra
+        state[layout.integral] = self._energy
         return _read_only(state)
 
     @property
     def pose(self) -> np.ndarray:
-        """Return the pose ``[x, y, psi]`` of ``base_link`` in ``odom`` [m, m, rad]."""
+        """Return the wheel-odometry pose ``[x, y, psi]`` in ``odom`` [m, m, rad]."""
         return np.array(self._pose)
 
     @property
     def body_twist(self) -> np.ndarray:
-        """Return the twist ``[v, v_n, omega]`` in ``base_link`` [m/s, m/s, rad/s] (eq. 7)."""
+        """Return ``r M⁺ omega_w`` [m/s, m/s, rad/s] in ``base_link`` (eq. 7)."""
         return np.array(self._twist)
+
+    @property
+    def true_pose(self) -> np.ndarray:
+        """Return the true pose ``[x, y, psi]`` of ``base_link`` in ``odom`` [m, m, rad]."""
+        return np.array(self._true_pose if self._slipping else self._pose)
+
+    @property
+    def true_twist(self) -> np.ndarray:
+        """Return the body's own twist ``[v, v_n, omega]`` in ``base_link``."""
+        return np.array(self._true_twist if self._slipping else self._twist)
 
     @property
     def initial_kinetic_energy(self) -> float:
@@ -423,19 +559,21 @@ class OmniPlant:
 
         The simulated time is kept (it stays monotonic), the command is cleared (zero current
         until the next :meth:`command`), the energy books restart and the noise generator
-        continues its sequence. States that effects add start at zero.
+        continues its sequence. States that effects add start at zero, but for ``traction``'s
+        body twist, which starts rolling with the wheels.
 
         Parameters
         ----------
         wheel_speeds : sequence of float, shape (n,), optional
-            Initial omega_w [rad/s].
+            Initial omega_w [rad/s] (``traction``: the body twist starts at
+            ``r M⁺ omega_w``; a part outside range(M) slips).
         twist : sequence of float, shape (3,), optional
             Initial body twist ``[v, v_n, omega]`` [m/s, m/s, rad/s] instead of wheel speeds:
-            ``omega_w = M v_r / r`` (eq. 6).
+            ``omega_w = M v_r / r`` (eq. 6), no slip.
         wheel_angles : sequence of float, shape (n,), optional
             Initial theta [rad].
         pose : sequence of float, shape (3,), optional
-            Initial ``[x, y, psi]`` in ``odom`` [m, m, rad].
+            Initial ``[x, y, psi]`` in ``odom`` [m, m, rad] (the true and the odometry pose).
 
         Returns
         -------
@@ -460,9 +598,12 @@ class OmniPlant:
         angles = np.zeros(n) if wheel_angles is None else np.array(
             _as_vector(wheel_angles, n, 'wheel_angles'))
         start = np.zeros(3) if pose is None else _as_vector(pose, 3, 'pose')
+        true_twist = (np.array(_as_vector(twist, 3, 'twist')) if twist is not None
+                      else self._twist_map @ speeds)
         with np.errstate(over='ignore', invalid='ignore'):
-            derived = [self._base.kinetic_energy(speeds), *(self._twist_map @ speeds),
-                       *(self._projector @ speeds), *speeds]
+            kinetic = self._kinetic_energy(speeds, true_twist)
+            derived = [kinetic, *(self._twist_map @ speeds), *(self._projector @ speeds),
+                       *speeds]
         if not all(map(math.isfinite, derived)):
             raise PlantInputError('the initial state must have a finite kinetic energy (got '
                                   f'wheel speeds {np.asarray(speeds).tolist()} rad/s)')
@@ -470,19 +611,45 @@ class OmniPlant:
         self._extra = np.zeros(self._extra_slice.stop - self._extra_slice.start)
         self._pose = (float(start[0]), float(start[1]), se2.wrap_angle(float(start[2])))
         self._twist = tuple((self._twist_map @ speeds).tolist())
+        self._true_pose = self._pose
+        self._true_twist = tuple(true_twist.tolist()) if self._slipping else self._twist
+        if self._rosenbrock is not None:
+            layout = self._system.layout
+            velocity = layout.zeros()
+            velocity[layout['wheel_speeds']] = speeds
+            if self._slipping:
+                velocity[layout['body_twist']] = true_twist
+            self._velocity = _read_only(velocity[layout.velocity].copy())
+            self._rosenbrock.reset()
         self._command = None
         self._command_step = self._step_index
         self._energy = [0.0] * len(self._system.integral_names)
-        self._initial_kinetic = self._base.kinetic_energy(speeds)
+        self._initial_kinetic = kinetic
         return self._state_sample()
+
+    def _kinetic_energy(self, speeds: np.ndarray, twist) -> float:
+        """Return the kinetic energy [J] of wheel speeds and (for ``traction``) body twist."""
+        if self._slipping:
+            return self._base.kinetic_energy(speeds, twist)
+        return self._base.kinetic_energy(speeds)
 
     def _state_sample(self) -> PlantSample:
         """Return a sample of the present state without stepping; zero command in force."""
         currents, voltages, limited = self._driver.law(self._speeds, self._zeros)
         null_speeds = self._projector @ self._speeds
+        if self._slipping:
+            floor = self._floor_state(self._velocity)
+        else:
+            state = self._system.layout.zeros()
+            state[:2 * self._count] = self._state
+            state[self._extra_slice] = self._extra
+            rate = self._system.rate(state, self._zeros, self._system.classify(state,
+                                                                               self._zeros))
+            floor = self._rigid_floor(self._speeds, rate[:self._count])
         return self._sample(self._zeros, True, _read_only(currents), _read_only(voltages),
                             _read_only(limited), _read_only(np.array(self._twist)),
-                            math.sqrt(null_speeds @ null_speeds), self._initial_kinetic, 0)
+                            math.sqrt(null_speeds @ null_speeds), self._initial_kinetic, 0,
+                            floor)
 
     # -- stepping ------------------------------------------------------------------------
 
@@ -495,6 +662,8 @@ class OmniPlant:
             command = self._no_command      # the watchdog: zero current
         exact = self._exact
         if exact is None:
+            if self._rosenbrock is not None:
+                return self._rosenbrock_step(command, tripped)
             return self._located_step(command, tripped)
         self._z_state[...] = self._state
         self._z_input[...] = command
@@ -503,8 +672,8 @@ class OmniPlant:
             return self._located_step(command, tripped)
         # The fast step: every output is in the exact integrator's readout buffer.
         mode, scalars = found
-        (_, _, pose, speeds, angles, state, applied, voltages, commanded, twist_rows, twist_end,
-         twist_integral, _, _, null) = self._blocks
+        (_, _, pose, speeds, angles, state, applied, voltages, commanded, twist_rows, loads,
+         twist_end, load_values, twist_integral, _, _, null) = self._blocks
         electrical, copper, friction, kinetic = self._buffer_quadratic.dot(self._z).tolist()
         twist = tuple(scalars[twist_end])
         forward, left, turn = scalars[twist_integral]
@@ -525,13 +694,18 @@ class OmniPlant:
         energy[2] += friction
         self._step_index += 1
         self._fast_steps += 1
+        normal_loads, lifted = out[loads], 0
+        if min(scalars[load_values]) < 0.0:
+            normal_loads, lifted = clamp_loads(np.array(normal_loads))
+        twist_out, pose_out = out[twist_rows], out[pose]
         # As _sample, inline: this is the hot path.
         return PlantSample(
             self._step_index * self._period, wheel_speeds,
             self._measure(wheel_speeds) if self._noise_std > 0.0 else wheel_speeds,
             wheel_angles, out[commanded], out[applied], out[voltages], mode.saturated,
-            out[twist_rows], out[pose], math.hypot(*scalars[null]), tripped, 0, energy[0],
-            energy[1], energy[2], self._gear_loss_fraction * (energy[0] - energy[1]), kinetic)
+            twist_out, pose_out, math.hypot(*scalars[null]), tripped, 0, energy[0],
+            energy[1], energy[2], self._gear_loss_fraction * (energy[0] - energy[1]), kinetic,
+            self._zeros, normal_loads, lifted, twist_out, pose_out)
 
     def _located_step(self, command: List[float], tripped: bool) -> PlantSample:
         """Integrate a step with possible mode switches, or on the general integrator."""
@@ -555,7 +729,85 @@ class OmniPlant:
         return self._sample(currents, tripped, _read_only(mean_currents),
                             _read_only(mean_voltages), _read_only(result.limited),
                             _read_only(np.array(self._twist)), null,
-                            self._base.kinetic_energy(speeds), result.switches)
+                            self._base.kinetic_energy(speeds), result.switches,
+                            self._rigid_floor(speeds, result.rate))
+
+    def _rosenbrock_step(self, command: List[float], tripped: bool) -> PlantSample:
+        """Integrate a step on the Rosenbrock integrator (``traction``, or any sum)."""
+        currents = _read_only(np.array(command))
+        result: RosenbrockStep = self._rosenbrock.step(self._velocity, currents)
+        energy = self._energy
+        for index, value in enumerate(result.integrals.tolist()):
+            energy[index] += value
+        period = self._period
+        self._velocity = velocity = result.velocity
+        velocity.setflags(write=False)
+        speed_rows, twist_rows = self._speed_rows, self._twist_rows
+        speeds = velocity[speed_rows]
+        angle = result.travel[speed_rows]
+        # One SE(2) arc per plant step for each pose, with the step's travel (as the exact
+        # integrator's): the wheel odometry of the angles, the true pose of the body twist.
+        twist_map = self._twist_map
+        odometry_twist = twist_map.dot(speeds)
+        end_twist = tuple(odometry_twist.tolist())
+        forward, left, turn = twist_map.dot(angle).tolist()
+        self._pose = se2.advance_pose(self._pose, forward, left, turn, self._twist, end_twist,
+                                      period)
+        self._twist = end_twist
+        if twist_rows is not None:
+            body = velocity[twist_rows]
+            body_twist = tuple(body.tolist())
+            forward, left, turn = result.travel[twist_rows].tolist()
+            self._true_pose = se2.advance_pose(self._true_pose, forward, left, turn,
+                                               self._true_twist, body_twist, period)
+            self._true_twist = body_twist
+            floor = self._floor_state(velocity)
+            # ½ J_eq |omega_w|² + ½ v_rᵀ D v_r with the base's block-diagonal inertia.
+            kinetic = 0.5 * float(velocity.dot(self._base.inertia.dot(velocity)))
+        else:
+            self._true_pose, self._true_twist = self._pose, self._twist
+            rates = self._rosenbrock.rates.evaluate(velocity).rate
+            floor = self._rigid_floor(speeds, rates[speed_rows])
+            kinetic = self._base.kinetic_energy(speeds)
+        # The speeds as a read-only view of the velocity states, the angles apart (the
+        # [omega; theta] array of the other integrators is not needed here).
+        self._speeds = speeds
+        self._angles = angles = _read_only(self._angles + angle)
+        self._step_index += 1
+        self._located_steps += 1
+        mean_currents = _read_only(result.current_integral / period)
+        mean_voltages = _read_only(self._resistance * mean_currents
+                                   + (self._emf / period) * angle)
+        null_speeds = self._projector.dot(speeds)
+        slip, loads, lifted = floor
+        pose = _read_only(np.array(self._pose))
+        if twist_rows is not None:
+            true_twist, true_pose = body, _read_only(np.array(self._true_pose))
+        else:
+            true_twist, true_pose = odometry_twist, pose
+        energy = self._energy
+        odometry_twist.setflags(write=False)
+        return PlantSample(
+            self._step_index * period, speeds,
+            self._measure(speeds) if self._noise_std > 0.0 else speeds, angles, currents,
+            mean_currents, mean_voltages, _read_only(result.limited), odometry_twist, pose,
+            math.sqrt(null_speeds.dot(null_speeds)), tripped, result.switches, energy[0],
+            energy[1], energy[2], self._gear_loss_fraction * (energy[0] - energy[1]), kinetic,
+            slip, loads, lifted, true_twist, true_pose)
+
+    def _effect_floor_state(self, velocity: np.ndarray) -> Tuple[np.ndarray, np.ndarray, int]:
+        """Return (slip [m/s], loads [N], lifted) of ``traction`` at the velocity states."""
+        state = self._system.layout.zeros()
+        state[self._system.layout.velocity] = velocity
+        contact = self._contact.contact(state)
+        return (_read_only(contact.slip), _read_only(contact.loads),
+                int(np.count_nonzero(contact.lifted)))
+
+    def _rigid_floor(self, speeds: np.ndarray,
+                     rates: np.ndarray) -> Tuple[np.ndarray, np.ndarray, int]:
+        """Return (zero slip, loads [N], lifted) of a no-slip model (``plant/loads.py``)."""
+        loads, lifted = self._rigid_loads.loads(speeds, rates)
+        return self._zeros, loads, lifted
 
     def _accumulate(self, result: StepResult) -> None:
         """Add each piece of a step to the energy books and move the pose along it."""
@@ -574,15 +826,22 @@ class OmniPlant:
         return _read_only(speeds + self._noise_std * self._rng.standard_normal(self._count))
 
     def _sample(self, commanded, tripped, currents, voltages, limited, twist, null, kinetic,
-                switches) -> PlantSample:
+                switches, floor) -> PlantSample:
         speeds = self._speeds
         measured = self._measure(speeds) if self._noise_std > 0.0 else speeds
         energy = self._energy
         pose = _read_only(np.array(self._pose))
+        slip, loads, lifted = floor
+        if self._slipping:
+            true_twist = self._velocity[self._twist_rows]
+            true_pose = _read_only(np.array(self._true_pose))
+        else:
+            true_twist, true_pose = twist, pose
         return PlantSample(
             self._step_index * self._period, speeds, measured, self._angles, commanded,
             currents, voltages, limited, twist, pose, null, tripped, switches, energy[0],
-            energy[1], energy[2], self._gear_loss_fraction * (energy[0] - energy[1]), kinetic)
+            energy[1], energy[2], self._gear_loss_fraction * (energy[0] - energy[1]), kinetic,
+            slip, loads, lifted, true_twist, true_pose)
 
     def _set_state(self, speeds: np.ndarray, angles: np.ndarray) -> None:
         """Store omega_w and theta as read-only views of one array [omega; theta]."""

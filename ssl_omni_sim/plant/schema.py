@@ -21,7 +21,9 @@ ENCODER_NOISE = Rule(lambda x: 0.0 <= x <= 1000.0, 'must be in [0, 1000] rad/s',
 PLANT_SPECS: Tuple[ParamSpec, ...] = (
     spec('plant.model', STRING, 'seed', '',
          "'seed': eq. (25) as the report has it (with E2's back-EMF); 'rigid_body': adds the "
-         'velocity-product term of MODEL_NOTES E3.', choices=('seed', 'rigid_body')),
+         "velocity-product term of MODEL_NOTES E3; 'traction': wheels that slip, the body "
+         'twist as its own states, driven by the floor contact (floor.*, issue 10).',
+         choices=('seed', 'rigid_body', 'traction')),
     spec('plant.driver', STRING, 'voltage_limited', '',
          "'voltage_limited': a current-loop driver clamped by the supply voltage; "
          "'ideal_current': eq. (21) with the clamped currents and no voltage limit.",
@@ -39,9 +41,11 @@ PLANT_SPECS: Tuple[ParamSpec, ...] = (
          'Step only when a current command answers the last published state (for '
          'deterministic closed-loop runs); the node then ignores real_time_factor.'),
     spec('plant.coulomb_speed', DOUBLE, 0.1, 'rad/s',
-         'Wheel speed over which dry friction T_c tanh(omega / this) builds up: smaller is '
-         'closer to ideal Coulomb friction and stiffer (a wheel at rest is held by a '
-         'viscous-like slope T_c / this).', POSITIVE),
+         'Wheel speed over which the dry friction T_c tanh(omega / this) builds up, T_c = '
+         'N eta motor.coulomb_friction + wheel.coulomb_friction (every plant model; none '
+         'when T_c = 0): smaller is closer to ideal Coulomb friction and stiffer (a wheel at '
+         'rest is held by a viscous-like slope T_c / this, which shortens the sub-steps; '
+         'docs/plant_numerics.md). 0.1 rad/s is 3 mm/s at the rim, an estimate.', POSITIVE),
     spec('plant.command_timeout', DOUBLE, 0.1, 's',
          'No valid current command for this long means zero current (watchdog).', POSITIVE),
 )

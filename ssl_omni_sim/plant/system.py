@@ -26,8 +26,9 @@ class EffectSum:
 
     Parameters
     ----------
-    base : WheelDynamics
-        The base dynamics: the wheel states and the inertia every torque acts through.
+    base : WheelDynamics or TractionDynamics
+        The base dynamics: the wheel states (and for ``traction`` the body twist) and the
+        inertia every generalized force acts through.
     driver : MotorDriver
         The motor driver, the plant's input.
     effects : sequence of Effect

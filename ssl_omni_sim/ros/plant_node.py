@@ -1,5 +1,5 @@
 """
-The ``omni_plant`` node: the simulated robot of eq. (25) behind a motor driver.
+The ``omni_plant`` node: the simulated robot (``plant.model``) behind a motor driver.
 
 A thin shell over :class:`~ssl_omni_sim.plant.omni_plant.OmniPlant`. It steps the plant at a fixed
 ``1 / plant.rate_hz`` of simulated time, paced to ``plant.real_time_factor`` times the wall
@@ -7,9 +7,15 @@ clock (0: as fast as it can), and publishes that time on ``/clock``; every messa
 
 - subscribes ``wheel_current_commands`` (std_msgs/Float64MultiArray, amperes, wheel order);
 - publishes ``wheel_states`` (sensor_msgs/JointState ``wheel_1``..``wheel_n``: angle [rad],
-  measured speed [rad/s], applied current [A]) every step, ``odom`` (nav_msgs/Odometry,
-  ``odom`` → ``base_link``, twist in ``base_link`` = r M⁺ ω_w) at ``plant.odom_rate_hz``, and
-  ``/clock`` (rosgraph_msgs/Clock) every step;
+  measured speed [rad/s], applied current [A]) every step; at ``plant.odom_rate_hz``, with
+  the same stamps, ``odom`` (nav_msgs/Odometry, ``odom`` → ``base_link``): what the robot's
+  own wheels say, the wheel odometry ``r M⁺ Δθ`` with the twist ``r M⁺ ω_w`` in
+  ``base_link``, which drifts as the wheels slip; and ``ground_truth`` (the same type and
+  frames): the true pose of ``base_link`` and its true twist in ``base_link`` axes (equal to
+  ``odom`` for the no-slip models ``seed`` and ``rigid_body``); ``/clock``
+  (rosgraph_msgs/Clock) every step; and ``diagnostics`` (diagnostic_msgs/DiagnosticArray,
+  once a second of wall time): each wheel's slip speed and normal load, their extremes over
+  the window, and the wheels lifting off, counted (:mod:`ssl_omni_sim.plant.diagnostics`);
 - serves ``~/reset`` (std_srvs/Trigger): back to rest at the origin.
 
 With ``plant.lockstep`` the plant steps once for each current command, the answer to the state
@@ -21,6 +27,7 @@ publishes its state again every :data:`LOCKSTEP_REPEAT` seconds.
 import time
 from typing import Optional
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from msg_adapters import (arrays_to_joint_state, float64_multi_array_to_array, MessageError,
                           pose_twist_to_odometry, seconds_to_time, update_joint_state,
                           wheel_joint_names)
@@ -33,6 +40,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from ssl_omni_control.model.schema import OmniParams
 from ssl_omni_control.ros.parameters import clipped, NodeParameters, run_node
+from ssl_omni_sim.plant.diagnostics import FloorWindow
 from ssl_omni_sim.plant.omni_plant import OmniPlant, PlantInputError
 from ssl_omni_sim.plant.schema import PLANT_SCHEMA
 from std_msgs.msg import Float64MultiArray
@@ -52,10 +60,12 @@ MAX_CATCH_UP_STEPS = 20
 FREE_RUN_TICK = 1e-4
 #: In lockstep, the last state is sent again after this long without an answer [s].
 LOCKSTEP_REPEAT = 0.1
+#: Wall-clock period of the diagnostics [s].
+DIAGNOSTICS_PERIOD = 1.0
 
 
 class OmniPlantNode(Node):
-    """The simulated plant as a ROS node: currents in, wheel states, odometry and clock out."""
+    """The simulated plant as a ROS node: currents in; states, odometry, truth, clock out."""
 
     def __init__(self, **kwargs):
         super().__init__('omni_plant', **kwargs)
@@ -86,6 +96,10 @@ class OmniPlantNode(Node):
             JointState, 'wheel_states',
             COMMAND_QOS if self._lockstep else qos_profile_sensor_data)
         self._odom_publisher = self.create_publisher(Odometry, 'odom', 10)
+        # The same QoS as odom: a recorder or an evaluation tool pairs them by stamp.
+        self._truth_publisher = self.create_publisher(Odometry, 'ground_truth', 10)
+        self._diagnostics_publisher = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+        self._floor = FloorWindow(params.robot.wheel_count, params.floor.slip_velocity)
         self._clock_publisher = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
         self.create_service(Trigger, '~/reset', self._on_reset, callback_group=group)
 
@@ -98,6 +112,8 @@ class OmniPlantNode(Node):
         self._wall_start = time.monotonic()
         self._timer = self.create_timer(tick, self._on_tick, callback_group=group,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(DIAGNOSTICS_PERIOD, self._on_diagnostics, callback_group=group,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._publish(self._plant.reset())
         self.get_logger().info(
             f'plant ({params.plant.model}, {params.plant.driver}) of '
@@ -168,6 +184,7 @@ class OmniPlantNode(Node):
     def _step_and_publish(self) -> None:
         sample = self._plant.step()
         self._step_count += 1
+        self._floor.add(sample)
         self._publish(sample)
 
     def _publish(self, sample) -> None:
@@ -177,9 +194,10 @@ class OmniPlantNode(Node):
             states = update_joint_state(self._states_msg, sample.wheel_angles,
                                         sample.measured_wheel_speeds, sample.applied_currents,
                                         stamp)
-            odometry = None
+            odometry = truth = None
             if self._step_count % self._odom_every == 0:
                 odometry = pose_twist_to_odometry(sample.pose, sample.body_twist, stamp)
+                truth = pose_twist_to_odometry(sample.true_pose, sample.true_twist, stamp)
         except MessageError as error:
             # The plant never produces a non-finite number; should it, publish nothing.
             self.get_logger().error(f'plant state not published: {error}',
@@ -190,6 +208,23 @@ class OmniPlantNode(Node):
         self._states_publisher.publish(states)
         if odometry is not None:
             self._odom_publisher.publish(odometry)
+            self._truth_publisher.publish(truth)
+
+    def _on_diagnostics(self) -> None:
+        self._diagnostics_publisher.publish(self.diagnostics())
+
+    def diagnostics(self) -> DiagnosticArray:
+        """Return the diagnostics of the floor since the last call (and start a new window)."""
+        report = self._floor.report()
+        params = self._plant.params.plant
+        status = DiagnosticStatus(name='omni_plant: floor contact', hardware_id='ssl_omni_sim',
+                                  level=bytes([int(report.level)]), message=report.message)
+        values = {'model': params.model, 'simulated_time_s': f'{self._plant.time:.6f}',
+                  **report.values, 'last_rejection': self._last_rejection}
+        status.values = [KeyValue(key=key, value=value) for key, value in values.items()]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = seconds_to_time(self._plant.time)
+        return array
 
 
 def main(args=None) -> int:

@@ -52,6 +52,7 @@ TOPICS = {
     '/wheel_current_commands': Float64MultiArray,
     '/reference_twist': TwistStamped,
     '/odom': Odometry,
+    '/ground_truth': Odometry,
 }
 #: Reliable and deep enough for every message of a lockstep round trip.
 RECORD_QOS = QoSProfile(depth=100)
@@ -77,6 +78,7 @@ class ScenarioDriver(Node):
         self._final_ns: Optional[int] = None
         self.states: Dict[int, tuple] = {}
         self.odometry: Dict[int, tuple] = {}
+        self.ground_truth: Dict[int, tuple] = {}
         self.references: Dict[int, np.ndarray] = {}
         self.commands: Dict[int, tuple] = {}
         self.currents: List[tuple] = []
@@ -84,7 +86,8 @@ class ScenarioDriver(Node):
         self._record_publisher = None
         handlers = {'/clock': self._on_clock, '/wheel_states': self._on_states,
                     '/wheel_current_commands': self._on_currents,
-                    '/reference_twist': self._on_reference, '/odom': self._on_odometry}
+                    '/reference_twist': self._on_reference, '/odom': self._on_odometry,
+                    '/ground_truth': self._on_ground_truth}
         for topic, handler in handlers.items():
             # Off lockstep the plant streams wheel_states best effort; match it.
             qos = (qos_profile_sensor_data if topic == '/wheel_states' and not lockstep
@@ -153,6 +156,11 @@ class ScenarioDriver(Node):
         stamp = stamp_ns(msg.header.stamp)
         if stamp not in self.odometry:
             self.odometry[stamp] = odometry_to_arrays(msg)
+
+    def _on_ground_truth(self, msg: Odometry) -> None:
+        stamp = stamp_ns(msg.header.stamp)
+        if stamp not in self.ground_truth:
+            self.ground_truth[stamp] = odometry_to_arrays(msg)
 
 
 def _node_overrides(params_flat: Dict[str, object], lockstep: bool, plant: bool):

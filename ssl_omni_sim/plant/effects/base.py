@@ -8,7 +8,9 @@ with f a sum of effects. An effect adds, on the state's rows,
   base dynamics maps to accelerations with its inverse inertia (eq. 21: ``H_j omega' =
   sum of torques``);
 * a rate on the COORDINATE blocks (``theta' = omega``) and on the INTEGRAL blocks (the powers
-  [W] of the energy books).
+  [W] of the energy books);
+* for the Rosenbrock integrator, the Jacobian of its force and rates on the dynamic states
+  (:meth:`Effect.add_jacobian`).
 
 An effect may have per-wheel *modes* (the motor driver: current-driven or voltage-saturated);
 it then gives its guards, the signed distances to the mode boundaries, and what each crossing
@@ -113,6 +115,24 @@ class Effect:
     def add_integrands(self, state: np.ndarray, command: np.ndarray, mode: Mode,
                        out: np.ndarray) -> None:
         """Add the rates of integral blocks [e.g. W] to ``out`` (integral rows); none here."""
+
+    def add_jacobian(self, state: np.ndarray, command: np.ndarray, mode: Mode,
+                     out: np.ndarray) -> None:
+        """
+        Add ``d(force and coordinate rates) / d(dynamic states)`` to ``out``, shape (m, m).
+
+        ``state`` is a 1-D layout vector; ``out`` has the rows and columns of the dynamic
+        states (VELOCITY and COORDINATE). The Rosenbrock integrator uses it for its
+        linearly implicit stages; an effect that adds none leaves its part out of the
+        Jacobian, which keeps that integrator's order (a W-method) but not its stability for
+        a stiff term. None here.
+        """
+
+    def add_force_and_jacobian(self, state: np.ndarray, command: np.ndarray, mode: Mode,
+                               force: np.ndarray, jacobian: np.ndarray) -> None:
+        """Add the force (:meth:`add_force`) and the Jacobian (:meth:`add_jacobian`) at once."""
+        self.add_force(state, command, mode, force)
+        self.add_jacobian(state, command, mode, jacobian)
 
     def linear_part(self, mode: Mode) -> Optional[LinearPart]:
         """Return the effect's :class:`LinearPart` in ``mode``, or None if it has none."""

@@ -109,6 +109,7 @@ class MotorDriver(Effect):
         """Keep the slices of the wheel speeds and the two books."""
         super().bind(layout)
         self._speeds = layout['wheel_speeds']
+        self._rows = np.arange(self._speeds.start, self._speeds.stop)
         self._electrical = layout['electrical_energy'].start
         self._copper = layout['copper_loss'].start
 
@@ -162,6 +163,12 @@ class MotorDriver(Effect):
         """Add ``k_j j`` [N*m] to the wheel speeds' rows."""
         out[self._speeds] += self.gain * self.applied_current(state[self._speeds], command,
                                                               mode)
+
+    def add_jacobian(self, state: np.ndarray, command: np.ndarray, mode: Mode,
+                     out: np.ndarray) -> None:
+        """Add ``-k_j K N / R`` [N*m*s/rad] on the diagonal of the saturated wheels."""
+        rows = self._rows
+        out[rows, rows] -= self.gain * self.pattern(mode).emf_current
 
     def add_integrands(self, state: np.ndarray, command: np.ndarray, mode: Mode,
                        out: np.ndarray) -> None:

@@ -54,6 +54,7 @@ class DryFriction(Effect):
         """Keep the slices of the wheel speeds and the friction book; check T_c's length."""
         super().bind(layout)
         self._speeds = layout['wheel_speeds']
+        self._rows = np.arange(self._speeds.start, self._speeds.stop)
         self._friction = layout['friction_loss'].start
         count = self._speeds.stop - self._speeds.start
         if self.torque.ndim == 1 and self.torque.shape != (count,):
@@ -70,6 +71,13 @@ class DryFriction(Effect):
                   out: np.ndarray) -> None:
         """Add ``-T_c tanh(omega_i / coulomb_speed)`` [N*m] to the wheel speeds' rows."""
         out[self._speeds] -= self._torques(state[self._speeds])
+
+    def add_jacobian(self, state: np.ndarray, command: np.ndarray, mode: Mode,
+                     out: np.ndarray) -> None:
+        """Add ``-T_c (1 - tanh²(omega_i / c)) / c`` [N*m*s/rad] on the speeds' diagonal."""
+        rows = self._rows
+        slope = np.tanh(state[self._speeds] / self.coulomb_speed)
+        out[rows, rows] -= self.torque * (1.0 - slope * slope) / self.coulomb_speed
 
     def add_integrands(self, state: np.ndarray, command: np.ndarray, mode: Mode,
                        out: np.ndarray) -> None:

@@ -49,3 +49,64 @@ class VelocityProduct(Effect):
         """Add ``-r (M⁺)ᵀ c(r M⁺ omega_w)`` [N*m] to the wheel speeds' rows."""
         speeds = state[self._speeds]
         out[self._speeds] += (self._spin @ speeds) * (self._product @ speeds)
+
+    def add_jacobian(self, state: np.ndarray, command: np.ndarray, mode: Mode,
+                     out: np.ndarray) -> None:
+        """Add ``d/d omega_w [w (K omega_w)] = (K omega_w) spinᵀ + w K`` [N*m*s/rad]."""
+        speeds = state[self._speeds]
+        rows = self._speeds
+        out[rows, rows] += (np.outer(self._product @ speeds, self._spin)
+                            + (self._spin @ speeds) * self._product)
+
+
+class BodyVelocityProduct(Effect):
+    """
+    The force ``-c(v_r)`` [N, N, N*m] on the body twist's rows (``plant.model: traction``).
+
+    ``c(v_r) = [-m w (v_n + w x_cm), m w (v - w y_cm), m w (x_cm v + y_cm v_n)]`` of
+    MODEL_NOTES E3 (:func:`~ssl_omni_control.model.dynamics.velocity_product_body`), with the
+    body twist as its own state: Newton-Euler in base_link, ``D v_r' + c(v_r) = F_r``. It does
+    no work (``v_rᵀ c = 0``) and adds to no book.
+
+    Parameters
+    ----------
+    model : OmniModel
+        ``robot.mass`` and ``robot.com_offset``.
+
+    """
+
+    name = 'body velocity product'
+
+    def __init__(self, model: OmniModel):
+        """Keep m and the CM offset (see the class)."""
+        super().__init__()
+        robot = model.params.robot
+        self.mass = robot.mass
+        self.com_offset = tuple(robot.com_offset)
+
+    def bind(self, layout) -> None:
+        """Keep the slice of the body twist."""
+        super().bind(layout)
+        self._twist = layout['body_twist']
+        self._rows = np.arange(self._twist.start, self._twist.stop)
+
+    def add_force(self, state: np.ndarray, command: np.ndarray, mode: Mode,
+                  out: np.ndarray) -> None:
+        """Add ``-c(v_r)`` to the body twist's rows."""
+        v, v_n, w = state[self._twist].tolist()
+        x_cm, y_cm = self.com_offset
+        m = self.mass
+        out[self._twist] -= (-m * w * (v_n + w * x_cm), m * w * (v - w * y_cm),
+                             m * w * (x_cm * v + y_cm * v_n))
+
+    def add_jacobian(self, state: np.ndarray, command: np.ndarray, mode: Mode,
+                     out: np.ndarray) -> None:
+        """Add ``-dc/dv_r`` (3 x 3) to the body twist's block."""
+        v, v_n, w = state[self._twist].tolist()
+        x_cm, y_cm = self.com_offset
+        m = self.mass
+        rows = self._rows
+        out[rows[:, np.newaxis], rows] -= np.array([
+            [0.0, -m * w, -m * (v_n + 2.0 * w * x_cm)],
+            [m * w, 0.0, m * (v - 2.0 * w * y_cm)],
+            [m * w * x_cm, m * w * y_cm, m * (x_cm * v + y_cm * v_n)]])

@@ -61,6 +61,13 @@ class WheelDynamics(Effect):
         out[self._speeds] -= self.damping * speeds
         out[self._angles] += speeds
 
+    def add_jacobian(self, state: np.ndarray, command: np.ndarray, mode: Mode,
+                     out: np.ndarray) -> None:
+        """Add ``-B_eq`` on the speeds' diagonal and ``d theta' / d omega = I``."""
+        rows = np.arange(self._speeds.start, self._speeds.stop)
+        out[rows, rows] -= self.damping
+        out[rows + (self._angles.start - self._speeds.start), rows] += 1.0
+
     def add_integrands(self, state: np.ndarray, command: np.ndarray, mode: Mode,
                        out: np.ndarray) -> None:
         """Add the viscous friction power ``B_eq |omega_w|²`` [W] to ``friction_loss``."""

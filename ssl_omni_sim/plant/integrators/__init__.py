@@ -4,5 +4,7 @@ The plant's integrators (see ``docs/plant_numerics.md``).
 :class:`~ssl_omni_sim.plant.integrators.exact.ExactIntegrator`: the per-mode exact zero-order
 hold with its proven fast step, for sums of effects linear in every mode.
 :class:`~ssl_omni_sim.plant.integrators.general.GeneralIntegrator`: integrating-factor RK4 on
-fixed sub-steps, for any sum.
+fixed sub-steps, for any sum on the wheel states.
+:class:`~ssl_omni_sim.plant.integrators.rosenbrock.RosenbrockIntegrator`: ROS2, linearly
+implicit on adaptive sub-steps, for stiff sums (``traction``'s floor contact) and any other.
 """

@@ -52,6 +52,9 @@ class StepResult(NamedTuple):
         The pieces in time order.
     extra : ndarray, shape (e,)
         Any further dynamic states (beyond omega_w and theta) at the end of the step.
+    rate : ndarray, shape (n,)
+        omega_w' at the end of the step, in its last mode [rad/s²] (the body's acceleration,
+        for the normal loads).
 
     """
 
@@ -63,6 +66,7 @@ class StepResult(NamedTuple):
     mode: LinearMode
     pieces: List[Piece]
     extra: np.ndarray
+    rate: np.ndarray
 
 
 #: At most this many located mode switches per step (per sub-step of the general

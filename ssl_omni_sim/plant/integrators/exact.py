@@ -33,8 +33,8 @@ class ReadoutBlocks(NamedTuple):
     Where the outputs of a fast step are in its buffer ``[pose; rows @ z]``.
 
     ``exported`` and ``scalars`` slice the buffer: a sample's arrays are views of one
-    read-only copy of ``exported`` (the next eight fields slice that copy); ``scalars``
-    (twist(h) to ``P omega(h)``) is read as floats, indexed by the last five fields.
+    read-only copy of ``exported`` (the next nine fields slice that copy); ``scalars``
+    (twist(h) to ``P omega(h)``) is read as floats, indexed by the last six fields.
     """
 
     exported: slice
@@ -47,7 +47,9 @@ class ReadoutBlocks(NamedTuple):
     voltages: slice
     commanded: slice
     twist: slice
+    loads: slice
     twist_end: slice
+    load_values: slice
     twist_integral: slice
     rates: slice
     violations: slice
@@ -57,12 +59,13 @@ class ReadoutBlocks(NamedTuple):
 def readout_blocks(n: int) -> ReadoutBlocks:
     """Return the blocks of the fast step of n wheels."""
     return ReadoutBlocks(
-        exported=slice(0, 5 * n + 6), scalars=slice(5 * n + 3, 10 * n + 9), pose=slice(0, 3),
+        exported=slice(0, 6 * n + 6), scalars=slice(5 * n + 3, 11 * n + 9), pose=slice(0, 3),
         speeds=slice(3, n + 3), angles=slice(n + 3, 2 * n + 3), state=slice(3, 2 * n + 3),
         applied=slice(2 * n + 3, 3 * n + 3), voltages=slice(3 * n + 3, 4 * n + 3),
         commanded=slice(4 * n + 3, 5 * n + 3), twist=slice(5 * n + 3, 5 * n + 6),
-        twist_end=slice(0, 3), twist_integral=slice(3, 6), rates=slice(6, 2 * n + 6),
-        violations=slice(2 * n + 6, 4 * n + 6), null=slice(4 * n + 6, 5 * n + 6))
+        loads=slice(5 * n + 6, 6 * n + 6), twist_end=slice(0, 3), load_values=slice(3, n + 3),
+        twist_integral=slice(n + 3, n + 6), rates=slice(n + 6, 3 * n + 6),
+        violations=slice(3 * n + 6, 5 * n + 6), null=slice(5 * n + 6, 6 * n + 6))
 
 
 def exact_applies(system: EffectSum) -> Optional[str]:
@@ -94,6 +97,10 @@ class ExactIntegrator:
         ``r M⁺`` (eq. 7): the body twist of the wheel speeds.
     projector : ndarray, shape (n, n)
         ``P`` onto null(Mᵀ) (MODEL_NOTES P2).
+    load_map : tuple of ndarray, optional
+        ``(N_0 (n,), dN/d omega_w' (n, n))``: the normal loads of the wheel accelerations at
+        the end of the step (:class:`~ssl_omni_sim.plant.loads.RigidBodyLoads`); zero if
+        None.
 
     Raises
     ------
@@ -105,7 +112,8 @@ class ExactIntegrator:
     name = 'exact'
 
     def __init__(self, system: EffectSum, period: float, twist_map: np.ndarray,
-                 projector: np.ndarray):
+                 projector: np.ndarray,
+                 load_map: Optional[Tuple[np.ndarray, np.ndarray]] = None):
         """Prepare the readout of the usual mode and the fast step's buffers."""
         reason = exact_applies(system)
         if reason is not None:
@@ -122,6 +130,7 @@ class ExactIntegrator:
         self._inertia = system.base.inertia
         self._twist_map = twist_map
         self._projector = projector
+        self._load_map = load_map if load_map is not None else (np.zeros(n), np.zeros((n, n)))
         self.all_current = system.linear_mode(system.initial_mode())
         # z = [omega; theta; u; 1] of the fast step (the 1 carries the ±V_s / R of
         # saturated wheels), loaded through two views.
@@ -130,7 +139,7 @@ class ExactIntegrator:
         self.z_state, self.z_input = self.z[:2 * n], self.z[2 * n:3 * n]
         # The buffer of the fast step: [pose; rows @ z] (see ReadoutBlocks), and its views.
         self.blocks = blocks = readout_blocks(n)
-        buffer = np.empty(3 + 10 * n + 6 + 4 * (3 * n + 1))
+        buffer = np.empty(3 + 11 * n + 6 + 4 * (3 * n + 1))
         self.buffer_pose, self._buffer_rows = buffer[:3], buffer[3:]
         self.buffer_exported = buffer[blocks.exported]
         self._buffer_scalars = buffer[blocks.scalars]
@@ -145,10 +154,11 @@ class ExactIntegrator:
         Return (rows, reach) of one full step in ``mode``: every output as rows @ z.
 
         ``z = [omega; theta; u; 1]``, shape (m,), m = 3n + 1, with u the command; the mode's
-        effective input is ``u_p = keep u + offset``. Rows (exact), shape (10n + 6 + 4m, m),
+        effective input is ``u_p = keep u + offset``. Rows (exact), shape (11n + 6 + 4m, m),
         in the order of :class:`ReadoutBlocks`: omega(h), theta(h) = theta + Δtheta, mean
         current, mean voltage, u itself (the commanded currents the sample reports),
-        twist(h), ∫twist, ±omega'(0) (their max is ``|omega'(0)|∞``), each wheel's two
+        twist(h), the normal loads of omega'(h) (``N_0 + dN/domega' omega'(h)``, before any
+        clamping), ∫twist, ±omega'(0) (their max is ``|omega'(0)|∞``), each wheel's two
         guard violations (``-g``), ``P omega(h)``; then the quadratic forms Q_k of the
         electrical, copper and friction energy and the kinetic energy at h, m rows each
         (the energy is ``zᵀ Q_k z``). ``reach`` is :meth:`LinearMode.reach` of the step.
@@ -188,8 +198,11 @@ class ExactIntegrator:
         quadratic = [effective.T @ gramian @ effective for gramian in mode.gramians(period)]
         command = np.zeros((n, size))
         command[:, 2 * n:3 * n] = identity
+        static_loads, load_rate = self._load_map
+        loads = load_rate @ (mode.state @ speed + mode.input @ effective[n:])
+        loads[:, 3 * n] += static_loads
         rows = np.vstack([speed, theta, current, voltage, command, self._twist_map @ speed,
-                          self._twist_map @ angle, rate, -rate] + violation
+                          loads, self._twist_map @ angle, rate, -rate] + violation
                          + [self._projector @ speed] + quadratic + [kinetic])
         rows.setflags(write=False)
         mode.readout = (rows, mode.reach(period))
@@ -276,7 +289,7 @@ class ExactIntegrator:
             speeds = end
             if switch is None:
                 return StepResult(speeds, totals_angle, totals_current, limited, switches,
-                                  mode, pieces, np.zeros(0))
+                                  mode, pieces, np.zeros(0), piece[3])
             elapsed += duration
             switches += 1
             key = system.after_crossing(speeds, command, key, guard)

@@ -124,8 +124,12 @@ class GeneralIntegrator:
                                                 carried)
         self._last = (state[:n].tolist(), state[2 * n:].tolist(), commanded, key, carried)
         angle, current, limited, switches, pieces = totals
-        return StepResult(state[:n], angle, current, limited, switches,
-                          self.system.linear_mode(key), pieces, state[2 * n:])
+        mode = self.system.linear_mode(key)
+        rate = self._linear_rate(mode) @ self._stimulus(state, mode.effective_input(command))
+        if carried[0] is not None:
+            rate += carried[0]
+        return StepResult(state[:n], angle, current, limited, switches, mode, pieces,
+                          state[2 * n:], rate[:n])
 
     # -- one sub-step, split at mode switches ----------------------------------------------
 
