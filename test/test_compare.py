@@ -291,3 +291,15 @@ def test_malformed_scenario_file_exits_2(tmp_path, monkeypatch, capsys):
     assert code == 2
     assert captured.err.count('\n') == 1
     assert 'broken.yaml' in captured.err and 'not valid YAML' in captured.err
+
+
+def test_the_study_runs_on_the_traction_plant(tmp_path):
+    """--plant-model traction: the study runs on wheels that slip and still recommends."""
+    scenario = tmp_path / 'short.yaml'
+    scenario.write_text('duration: 0.4\nsegments:\n  - {t: 0.0, twist: [1.0, 0.0, 0.0]}\n')
+    code, out, err = _run(['compare', '--config', REPORT_CONFIG, '--plant-model', 'traction',
+                           '--scenarios', str(scenario), '--quiet', '--json'])
+    assert code == 0, err
+    study = json.loads(out)
+    assert study['plant_model'] == 'traction'
+    assert study['recommendation']['controller'] == 'lqr'      # 1.3x better, as on rigid_body

@@ -20,7 +20,7 @@ from ssl_omni_sim.studies.compare import (coupling_summary, DEFAULT_LQR_DELAY_ST
                                           FEEDFORWARD_CHOICES, format_study, plan_study,
                                           plot_study, recommend, run_study, Setting,
                                           setting_text, study_json)
-from ssl_omni_sim.studies.config import load_config
+from ssl_omni_sim.studies.config import load_config, STUDY_SCHEMA
 from ssl_omni_sim.studies.scenarios import get_scenario, Scenario
 from ssl_omni_sim.studies.sweep import DEFAULT_POINTS
 
@@ -83,10 +83,10 @@ def add_parser(commands) -> argparse.ArgumentParser:
     parser.add_argument('--feedforward', choices=tuple(FEEDFORWARD_CHOICES), default='both',
                         help='run with the feedforward off (the loop alone), on (deployed) '
                              'or both (default)')
-    parser.add_argument('--plant-model', choices=('rigid_body', 'seed'),
+    parser.add_argument('--plant-model', choices=STUDY_SCHEMA.by_name['plant.model'].choices,
                         default=DEFAULT_PLANT_MODEL,
                         help="plant of the study (default rigid_body: not the controllers' "
-                             'model)')
+                             'model; traction: wheels that slip on floor.mu)')
     parser.add_argument('--lqr-delay-steps', type=integer_at_least(0),
                         default=DEFAULT_LQR_DELAY_STEPS, metavar='N',
                         help='loop delay the LQR is designed for (default '

@@ -399,9 +399,12 @@ def setting_text(setting: Setting, base: Mapping[str, Any]) -> List[str]:
     """Return the sentences that say which plant and LQR delay model the study used."""
     spec = STUDY_SCHEMA.by_name['controller.lqr.delay_steps']
     in_file = base.get(spec.name, spec.default)
-    plant = ('plant.model rigid_body: the velocity-product term of MODEL_NOTES E3, which no '
-             'controller models' if setting.plant_model == 'rigid_body' else
-             f"plant.model {setting.plant_model}: the controllers' own model")
+    plant = {
+        'rigid_body': 'plant.model rigid_body: the velocity-product term of MODEL_NOTES E3, '
+                      'which no controller models',
+        'traction': 'plant.model traction: wheels that slip on the floor (floor.mu, '
+                    'floor.slip_velocity), which no controller models',
+    }.get(setting.plant_model, f"plant.model {setting.plant_model}: the controllers' own model")
     delay = (f'LQR designed for controller.lqr.delay_steps = {setting.lqr_delay_steps}'
              + (' (the lockstep loop closes within one period, as on the robot)'
                 if setting.lqr_delay_steps == 0 else '')
