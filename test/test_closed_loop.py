@@ -129,13 +129,20 @@ def test_a_forward_step_ramps_at_the_floors_limit():
 
     Closed form for the report's square layout with the plain split of eq. (21): each wheel
     pushes m a / (2 sqrt 2); a front wheel's load is m g / 4 - m a h / (4 s), s = l / sqrt 2;
-    so a = (mu g / 4) / (1 / (2 sqrt 2) + mu h / (4 s)) = 3.7244 m/s² at mu 0.8, h 0.049 m.
+    so a = (mu g / 4) / (1 / (2 sqrt 2) + mu h / (4 s)) = 3.7244 m/s² at mu 0.8, h 0.049 m,
+    and 3.4660 m/s² at the controller's default margin of 0.9 (mu 0.72).
     """
     mu, gravity, height, half_side = 0.8, 9.81, 0.049, 0.080 / math.sqrt(2.0)
-    limit = (mu * gravity / 4) / (1 / (2 * math.sqrt(2.0)) + mu * height / (4 * half_side))
-    assert limit == pytest.approx(3.7244, abs=1e-4)
+
+    def closed_form(mu):
+        return (mu * gravity / 4) / (1 / (2 * math.sqrt(2.0)) + mu * height / (4 * half_side))
+
+    assert closed_form(mu) == pytest.approx(3.7244, abs=1e-4)
+    limit = closed_form(0.9 * mu)
+    assert limit == pytest.approx(3.4660, abs=1e-4)
     params = _params('report', **{'controller.traction_limit': True, 'floor.mu': mu,
                                   'floor.gravity': gravity, 'floor.cm_height': height})
+    assert params.controller.traction_margin == 0.9
     scenario = Scenario('forward', (0.0,), ((1.0, 0.0, 0.0),), 0.6)
     record = run_lockstep(params, scenario)
     ramping = (record.reference[:, 0] > 0.05) & (record.reference[:, 0] < 0.95)
@@ -145,6 +152,26 @@ def test_a_forward_step_ramps_at_the_floors_limit():
     (step,) = report.steps
     assert step.settling_time <= 1.0 / limit + 0.025, step
     assert step.overshoot < 0.02 and step.steady_state_error < 1e-6, step
+
+
+def test_an_arc_is_shaped_to_what_the_floor_carries_across_it():
+    """
+    A steady arc's centripetal acceleration stays within 0.8 of the floor's limit that way.
+
+    The arc (0, 1.5, 3) needs omega x v = 4.5 m/s² backward; the square's floor carries the
+    closed form of the forward step backward too (3.4660 m/s² at mu 0.72), less than the 4 m/s²
+    limit, so the reference settles on the arc scaled to 0.8 x 3.4660 m/s², and holds it.
+    """
+    gravity, height, half_side, mu = 9.81, 0.049, 0.080 / math.sqrt(2.0), 0.72
+    floor = (mu * gravity / 4) / (1 / (2 * math.sqrt(2.0)) + mu * height / (4 * half_side))
+    params = _params('report', **{'controller.traction_limit': True, 'floor.mu': 0.8,
+                                  'floor.gravity': gravity, 'floor.cm_height': height})
+    assert params.controller.max_linear_acceleration == 4.0
+    record = run_lockstep(params, Scenario('arc', (0.0,), ((0.0, 1.5, 3.0),), 2.0))
+    v, v_n, omega = record.reference[-1]
+    assert abs(omega) * math.hypot(v, v_n) == pytest.approx(0.8 * floor, rel=1e-9)
+    assert v == pytest.approx(0.0, abs=1e-9) and omega / v_n == pytest.approx(2.0, rel=1e-9)
+    np.testing.assert_allclose(record.twist[-100:], record.reference[-100:], atol=0.01)
 
 
 def test_voltage_limit_caps_the_reference():

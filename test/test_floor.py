@@ -110,3 +110,34 @@ def test_vectoring_moves_force_to_the_loaded_wheels():
     brute = np.min(np.max(np.abs(shifted) / (floor.mu * loads), axis=1))
     assert ratio <= brute + 1e-9
     assert ratio == pytest.approx(brute, abs=1e-4)
+
+
+@pytest.mark.parametrize('layout', [{}, {'robot.wheel_angles_deg': [60.0, 135.0, 225.0, 300.0],
+                                         'robot.com_offset': [0.005, -0.01],
+                                         'floor.cm_height': 0.08}])
+def test_free_shift_is_the_best_split_of_an_lp_and_moves_nothing(layout):
+    """The closed-form shift: the LP's least utilisation, in null(Mᵀ), every wrench."""
+    model = make_model(**{'floor.gravity': G, **layout})
+    floor = FloorModel(model)
+    rng = np.random.default_rng(11)
+    gaps, moved = [], []
+    for _ in range(300):
+        wrench = rng.normal(size=3) * [MASS * 3, MASS * 3, 0.1]
+        limits = floor.mu * floor.loads(wrench[:2])
+        if np.any(limits <= 0.0):
+            continue
+        forces = floor.wheel_forces(wrench)
+        shifted = forces + floor.free_shift(wrench)
+        _, best = best_free_forces(forces, limits, floor.free_forces)
+        gaps.append(abs(np.max(np.abs(shifted) / limits) - best))
+        moved.append(np.max(np.abs(model.M.T @ shifted - wrench)))
+    assert len(gaps) > 200
+    assert max(gaps) < 1e-12
+    assert max(moved) < 1e-12
+
+
+def test_free_shift_is_zero_with_three_wheels():
+    """No free direction with three wheels: eq. (21)'s split is the only one."""
+    floor = floor_of(**{'robot.wheel_angles_deg': [0.0, 120.0, 240.0],
+                        'robot.wheel_betas_deg': [0.0, 0.0, 0.0]})
+    assert_allclose(floor.free_shift([5.0, -3.0, 0.1]), np.zeros(3), atol=0.0)

@@ -78,7 +78,7 @@ GOOD = {
     'controller.siso.bandwidth_hz': 20.0, 'controller.siso.damping': 0.9,
     'controller.lqr.q_speed': 0.02, 'controller.lqr.q_integral': 400.0,
     'controller.lqr.r_current': 0.1, 'controller.cmd_vel_timeout': 0.3,
-    'controller.feedback_timeout': 0.1,
+    'controller.feedback_timeout': 0.1, 'controller.traction_margin': 0.8,
 }
 #: The hand-set gains of the ``siso_hand`` rig (one value for every wheel).
 HAND_KP, HAND_KI = 1.2, 56.0

@@ -19,6 +19,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from ssl_omni_control.model.dynamics import OmniModel
+from ssl_omni_control.model.envelope import compute_envelope
 from ssl_omni_control.model.floor import FloorModel
 from ssl_omni_sim.plant.diagnostics import FloorWindow, Level
 from ssl_omni_sim.plant.effects import (BodyVelocityProduct, ContactError, coulomb_torque,
@@ -28,6 +29,9 @@ from ssl_omni_sim.plant.integrators.rosenbrock import EffectRates, RosenbrockInt
 from ssl_omni_sim.plant.integrators.traction_rates import fusable, TractionRates
 from ssl_omni_sim.plant.omni_plant import OmniPlant
 from ssl_omni_sim.plant.system import EffectSum
+from ssl_omni_sim.studies.lockstep import run_lockstep
+from ssl_omni_sim.studies.report import analyse, format_report, SLIDING_FACTOR
+from ssl_omni_sim.studies.scenarios import get_scenario, Scenario
 from test_plant import (driver_currents, FRICTIONLESS, make_params, reference, run,
                         SWITCHING_SEGMENTS, velocity_product)
 
@@ -681,3 +685,123 @@ def test_run_time_parameters_keep_the_traction_state():
     assert np.abs(after.commanded_currents).max() == 3.0
     with pytest.raises(ValueError, match='floor parameters are read-only'):
         plant.update_params(traction_params(**{'floor.mu': 0.5}))
+
+
+def _forward_step(allocation: bool, **overrides):
+    """Run a 2 m/s forward step of the report robot on the traction plant; return it all."""
+    params = traction_params(**{'controller.traction_allocation': allocation,
+                                'controller.max_linear_acceleration': 60.0,
+                                'floor.cm_height': 0.08, 'floor.roller_mu': 0.0, **overrides})
+    scenario = Scenario('forward', (0.0,), ((2.0, 0.0, 0.0),), 0.8)
+    record = run_lockstep(params, scenario)
+    return params, record, analyse(record, scenario)
+
+
+def test_torque_vectoring_reaches_the_envelopes_best_split_without_sliding():
+    """
+    Torque vectoring ramps at the envelope's best split, without sliding, faster than eq. (21).
+
+    With traction_allocation the reference ramps at the envelope's best-split figure, the
+    plant follows it with no wheel sliding, and the step rises faster than with the split of
+    eq. (21).
+
+    The ramp rates against the envelope's floor column (its own LP over the wheel forces, load
+    transfer included), at the controller's margin of mu; the plain split's rate against the
+    closed form of the square (test_closed_loop). Ideal rollers: their drag (roller_mu) is
+    not in the controller's model, the margin of mu covers it (the second part).
+    """
+    rates, rises = {}, {}
+    for allocation in (False, True):
+        params, record, report = _forward_step(allocation)
+        ramping = (record.reference[:, 0] > 0.1) & (record.reference[:, 0] < 1.9)
+        rate = np.diff(record.reference[:, 0]) / record.period
+        rates[allocation] = np.median(rate[ramping[1:]])
+        assert_allclose(rate[ramping[1:]], rates[allocation], rtol=1e-6)
+        (step,) = report.steps
+        rises[allocation] = step.rise_time
+        assert max(report.peak_slip) < SLIDING_FACTOR * params.floor.slip_velocity
+        assert report.sliding_time == 0.0
+        assert abs(record.true_twist[-1, 0] - 2.0) < 0.01
+    mu = params.controller.traction_margin * params.floor.mu
+    envelope = compute_envelope(params, mu=mu, directions=[0.0], load_share='transfer')
+    assert rates[True] == pytest.approx(envelope.floor_limited_acceleration[0], rel=1e-6)
+    gravity, height, half_side = params.floor.gravity, 0.08, 0.080 / math.sqrt(2.0)
+    plain = (mu * gravity / 4) / (1 / (2 * math.sqrt(2.0)) + mu * height / (4 * half_side))
+    assert rates[False] == pytest.approx(plain, rel=1e-6)
+    assert rates[True] > 1.5 * rates[False]
+    assert rises[True] < 0.7 * rises[False]
+    # The shipped floor (rollers at 0.05, the CM 0.049 m up): the margin covers their drag.
+    for allocation in (False, True):
+        params, _, report = _forward_step(allocation, **{'floor.cm_height': 0.049,
+                                                         'floor.roller_mu': 0.05})
+        assert report.sliding_time == 0.0
+        assert max(report.peak_slip) < SLIDING_FACTOR * params.floor.slip_velocity
+
+
+def test_the_run_report_counts_slip_and_odom_drift():
+    """Slip figures from the record's slip speeds; none on rigid_body; drift from the truth."""
+    spin_drive = get_scenario('spin_drive')
+    slippery = traction_params(**{'floor.mu': 0.3, 'controller.traction_limit': False})
+    record = run_lockstep(slippery, spin_drive)
+    report = analyse(record, spin_drive)
+    slip = np.abs(record.slip_speeds)
+    assert_allclose(report.peak_slip, slip.max(axis=0), rtol=0)
+    assert_allclose(report.rms_slip, np.sqrt(np.mean(slip ** 2, axis=0)), rtol=1e-12)
+    sliding = np.any(slip > SLIDING_FACTOR * slippery.floor.slip_velocity, axis=1)
+    assert report.sliding_time == pytest.approx(sliding.sum() * record.period)
+    assert report.sliding_time > 0.05
+    assert report.odom_drift == pytest.approx(
+        float(np.hypot(*(record.pose[-1, :2] - record.true_pose[-1, :2]))))
+    assert report.odom_drift > 1e-3
+    # s = r omega - M v_true, the residual of eq. (2), from the record's own columns.
+    model = OmniModel(slippery)
+    assert_allclose(record.slip_speeds,
+                    model.wheel_radius * record.wheel_speeds - record.true_twist @ model.M.T,
+                    atol=1e-12)
+    rigid = analyse(run_lockstep(make_params(**{'plant.model': 'rigid_body'}), spin_drive),
+                    spin_drive)
+    assert max(rigid.peak_slip) == 0.0 and rigid.odom_drift == 0.0
+    assert 'slip per wheel' in format_report(report)
+    assert 'slip per wheel' not in format_report(rigid)
+
+
+@pytest.mark.parametrize('layout', ['report', 'asymmetric'])
+def test_the_envelopes_best_split_is_what_the_plant_carries(layout):
+    """
+    In 16 directions the envelope's best-split currents reach its figure, 10 % more slides.
+
+    The traction plant (ideal rollers, ideal driver) from rest under the floor currents of
+    ``compute_envelope`` (its LP, load transfer included): the acceleration along the
+    direction within 2 % of the envelope's (measured over the last 10 ms of 30, once the slip
+    has built up), every wheel's contact force at most mu N_i and the binding one within 2 %
+    of it, no wheel past 5 slip_velocity; the same currents times 1.1 spin some wheel past it.
+    """
+    params = traction_params(layout, **{'floor.roller_mu': 0.0,
+                                        'plant.driver': 'ideal_current',
+                                        'motor.max_current': 30.0})
+    floor = params.floor
+    envelope = compute_envelope(params, mu=floor.mu, directions=16, load_share='transfer')
+    assert set(envelope.acceleration_limited_by) == {'floor'}
+    for k, angle in enumerate(envelope.directions_rad):
+        along = np.array([math.cos(angle), math.sin(angle)])
+        for factor in (1.0, 1.1):
+            plant = OmniPlant(params)
+            plant.reset()
+            plant.command(envelope.floor_currents[k] * factor)
+            utilisation = 0.0
+            for step in range(30):
+                sample = plant.step()
+                if step == 19:
+                    earlier = sample.true_twist[:2].copy()
+                # |F_i| / (mu N_i) of the contact law F_i = mu N_i tanh(s_i / slip_velocity).
+                used = np.abs(np.tanh(sample.slip_speeds / floor.slip_velocity))
+                utilisation = max(utilisation, float(np.max(used)))
+            slip = float(np.max(np.abs(sample.slip_speeds))) / floor.slip_velocity
+            if factor == 1.0:
+                reached = (sample.true_twist[:2] - earlier) @ along / 0.010
+                ratio = reached / envelope.floor_limited_acceleration[k]
+                assert 0.98 <= ratio <= 1.0, (layout, np.degrees(angle), ratio)
+                assert 0.98 <= utilisation <= 1.0, (layout, np.degrees(angle), utilisation)
+                assert slip < 5.0, (layout, np.degrees(angle), slip)
+            else:
+                assert slip > 5.0, (layout, np.degrees(angle), slip)

@@ -10,7 +10,12 @@ and the tests. Each control step:
 3. adds to the feedback law of :mod:`ssl_omni_control.control.loop` the feedforward currents
    eq. (21) needs for the reference's speed and acceleration,
    j_ff = (H_j ω'_ref + C_j ω_ref) / k_j, which lie in range(M) like the reference itself
-   (MODEL_NOTES P2);
+   (MODEL_NOTES P2); with ``controller.traction_allocation`` and four or more wheels, the
+   feedforward's floor forces are then shifted in null(Mᵀ) toward the loaded wheels
+   (:meth:`~ssl_omni_control.model.floor.FloorModel.free_shift`): the same motion with every
+   wheel's force as far within mu N_i as the split allows ("torque vectoring"). Only a plant
+   whose floor resists the null-space forces (``traction``, a real robot) keeps the wheels
+   still in that direction; on ``seed`` and ``rigid_body`` they spin in it;
 4. limits the currents to ±motor.max_current by scaling the whole vector (the direction of
    the commanded acceleration is kept) and, while limited, stops integrating (anti-windup).
 
@@ -41,6 +46,7 @@ from ssl_omni_control.control.reference import (ReferenceLimits, ReferenceShaper
                                                 WheelReference)
 from ssl_omni_control.control.siso import design_siso
 from ssl_omni_control.model.dynamics import coulomb_torque, OmniModel
+from ssl_omni_control.model.floor import FloorModel
 from ssl_omni_control.model.schema import OmniParams
 
 
@@ -301,6 +307,12 @@ class OmniController:
         torque = coulomb_torque(setup.params.motor, setup.params.wheel)
         self._coulomb_gain = (torque / self.model.k_j
                               if controller.feedforward and torque > 0.0 else 0.0)
+        # Torque vectoring (controller.traction_allocation, n > 3): the feedforward's floor
+        # forces are shifted in null(Mᵀ) toward the loaded wheels, r / k_j A per N.
+        self._vectoring = None
+        if controller.feedforward and controller.traction_allocation and self._count > 3:
+            floor = setup.limits.floor or FloorModel(self.model)
+            self._vectoring = (floor, self.model.wheel_radius / self.model.k_j)
         self._setup = setup
 
     @property
@@ -502,6 +514,13 @@ class OmniController:
                                                / COULOMB_FEEDFORWARD_SPEED)
             product[:self._count] += dry
             product[2 * self._count:] += dry
+        if self._vectoring is not None:
+            floor, amperes_per_newton = self._vectoring
+            shift = amperes_per_newton * floor.free_shift(
+                self._shaper.wrench(tuple(reference.twist.tolist()),
+                                    tuple(reference.twist_rate.tolist())))
+            product[:self._count] += shift
+            product[2 * self._count:] += shift
         currents = product[:self._count]
         values = currents.tolist()
         largest = max(max(values), -min(values))

@@ -8,8 +8,9 @@ The command [v, v_n, omega] (REP-103, base_link) passes, in order:
 2. the wheel-speed limit the supply voltage allows: if any wheel would turn faster than
    ``max_wheel_speed``, the whole twist is scaled down, so its direction never bends;
 3. the centripetal limit: a steady arc needs the ground acceleration |omega| |[v, v_n]|, so a
-   twist that would need more than :data:`CENTRIPETAL_SHARE` of max_linear_acceleration is
-   scaled down as a whole (the rest of the budget steers the reference onto the arc);
+   twist that would need more than :data:`CENTRIPETAL_SHARE` of max_linear_acceleration, or
+   of what the floor carries in that direction (with a floor), is scaled down as a whole
+   (the rest of the budget steers the reference onto the arc);
 4. acceleration limits: the ground acceleration of base_link's origin, ``[v', v_n'] +
    omega x [v, v_n]`` (the centripetal term included, in base_link axes), by magnitude within
    max_linear_acceleration, and |omega'| <= max_angular_acceleration;
@@ -61,14 +62,16 @@ class ReferenceLimits:
         Return the limits of ``params.controller``, the wheel-speed limit from the supply.
 
         With ``controller.traction_limit`` the floor of ``params.floor`` limits the
-        acceleration too (:class:`~ssl_omni_control.model.floor.FloorModel`). The wheel-speed
-        limit is ``voltage_margin`` times the steady speed eq. (25) gives at
+        acceleration too (:class:`~ssl_omni_control.model.floor.FloorModel`), at
+        ``controller.traction_margin`` of its mu. The wheel-speed limit is
+        ``voltage_margin`` times the steady speed eq. (25) gives at
         ``params.motor.supply_voltage`` (which may differ from the model's after a retune);
         the margin leaves voltage for the current that accelerates.
         """
         controller = params.controller
         top_speed = model.free_speed_limit(params.motor.supply_voltage)
-        floor = FloorModel(model) if controller.traction_limit else None
+        floor = (FloorModel(model, mu=controller.traction_margin * params.floor.mu)
+                 if controller.traction_limit else None)
         return cls(controller.max_linear_velocity, controller.max_angular_velocity,
                    controller.max_linear_acceleration, controller.max_angular_acceleration,
                    controller.voltage_margin * top_speed, floor,
@@ -140,6 +143,13 @@ def _limit_velocity(twist: Twist, limits: ReferenceLimits, rows: _WheelRows) -> 
     v, v_n, omega = _scale((v, v_n, omega), limits.max_wheel_speed, rows)
     centripetal = abs(omega) * math.hypot(v, v_n)
     allowed = CENTRIPETAL_SHARE * limits.max_linear_acceleration
+    if centripetal > 0.0 and limits.floor is not None:
+        # The floor carries less in some directions: the arc's ground acceleration, omega x
+        # [v, v_n] (fixed in base_link on a steady arc), within what it carries that way.
+        turn = math.copysign(1.0, omega)  # |omega| may underflow a product
+        allowed = CENTRIPETAL_SHARE * limits.floor.translation_limit(
+            (-turn * v_n, turn * v), limits.max_linear_acceleration,
+            vectoring=limits.vectoring)
     if centripetal > allowed:
         factor = math.sqrt(allowed / centripetal)
         v, v_n, omega = v * factor, v_n * factor, omega * factor
@@ -232,15 +242,24 @@ class ReferenceShaper:
         # first, in floats, whether the floor carries all of it (the common case).
         wanted = (ground[0] / period, ground[1] / period, ground[2] / period)
         rate = (wanted[0] - turn[0] / period, wanted[1] - turn[1] / period, wanted[2])
-        rows = self._inertia_rows
-        whole = [a * rate[0] + b * rate[1] + c * rate[2] + product
-                 for (a, b, c), product in zip(rows, self._velocity_product(twist))]
+        whole = self.wrench(twist, rate)
         floor = self._limits.floor
         if floor.carries(whole):
             return 1.0
         per_unit = self._inertia @ np.array(wanted)
         return floor.traction_scale(per_unit, np.array(whole) - per_unit,
                                     vectoring=self._limits.vectoring)
+
+    def wrench(self, twist: Twist, rate: Twist) -> Tuple[float, float, float]:
+        """
+        Return W = D v_r' + c(v_r) [N, N, N*m], what the floor must give for (twist, rate).
+
+        The generalized force of Newton-Euler in base_link (eqs. 10-11 with the velocity
+        product of MODEL_NOTES E3) that the wheel forces Mᵀ f must supply.
+        """
+        return tuple(a * rate[0] + b * rate[1] + c * rate[2] + product
+                     for (a, b, c), product in zip(self._inertia_rows,
+                                                   self._velocity_product(twist)))
 
     def _velocity_product(self, twist: Twist) -> Tuple[float, float, float]:
         """Return c(v_r) of MODEL_NOTES E3 in floats (as ``velocity_product_body``)."""

@@ -35,6 +35,10 @@ CONTROLLER_SPECS: Tuple[ParamSpec, ...] = (
     spec('controller.traction_limit', BOOL, True, '',
          'Keep the reference acceleration within what the floor carries (floor.mu, load '
          'transfer with floor.cm_height), scaled as a whole so its direction is kept.'),
+    spec('controller.traction_margin', DOUBLE, 0.9, '1',
+         'Fraction of floor.mu the traction limit counts on: the rest is for the feedback '
+         "and the rollers' drag. At 1 the reference asks the whole of mu N_i and the wheels "
+         'slide (the contact force only tends to mu N as the slip grows).', EFFICIENCY),
     spec('controller.traction_allocation', BOOL, False, '',
          'With 4 or more wheels, count the traction limit on the best split of wheel forces '
          '(forces in null(M^T) shifted toward the loaded wheels, "torque vectoring") '
@@ -136,6 +140,7 @@ class ControllerParams:
     publish_reference: bool
     lockstep: bool
     traction_limit: bool = True
+    traction_margin: float = 0.9
     traction_allocation: bool = False
 
 

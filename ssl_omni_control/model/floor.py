@@ -20,7 +20,8 @@ carries in that direction, load transfer included: constraints linear in the fra
 exact closed form for the plain allocation and a small linear program with torque vectoring.
 """
 
-from typing import Tuple
+import math
+from typing import Optional, Tuple
 
 import numpy as np
 from scipy.linalg import null_space
@@ -30,19 +31,23 @@ from ssl_omni_control.model.dynamics import OmniModel
 #: Constraints within this (relative) are taken as met: the scale is exact to round-off.
 _FEASIBILITY_TOLERANCE = 1e-12
 
+#: The traction limit a lifted wheel (N_i <= 0) is given in free_shift, per m g [1].
+_LIFTED_LIMIT = 1e-9
+
 
 class FloorModel:
     """
     Loads, wheel forces and the traction limit of one robot on one floor.
 
     Built from an :class:`~ssl_omni_control.model.dynamics.OmniModel` whose parameters have a
-    ``floor`` section (``mu``, ``cm_height``, ``gravity``). Arrays: n wheels.
+    ``floor`` section (``mu``, ``cm_height``, ``gravity``); ``mu`` replaces ``floor.mu`` (a
+    controller's limit with a margin). Arrays: n wheels.
     """
 
-    def __init__(self, model: OmniModel):
+    def __init__(self, model: OmniModel, *, mu: Optional[float] = None):
         params = model.params
         robot, floor = params.robot, params.floor
-        self.mu = floor.mu
+        self.mu = floor.mu if mu is None else float(mu)
         self.gravity = floor.gravity
         self.cm_height = floor.cm_height
         self.mass = robot.mass
@@ -63,6 +68,8 @@ class FloorModel:
         self.allocation = model.M_pinv.T.copy()
         #: An orthonormal basis of null(Mᵀ) [1], shape (n, n - 3): forces that move nothing.
         self.free_forces = null_space(model.M.T)
+        #: D of eqs. (10-11): the wrench of a body acceleration, W = D v_r'.
+        self.inertia = model.D.copy()
         # The same maps as plain floats, for carries(): a control step's check.
         self._rows = tuple((tuple(map(float, forces)), float(rest), tuple(map(float, moved)))
                            for forces, rest, moved in zip(self.allocation, self.static_loads,
@@ -110,6 +117,43 @@ class FloorModel:
         """Return the least-norm wheel forces f [N] with Mᵀ f = ``wrench`` (eq. 21's split)."""
         return self.allocation @ np.asarray(wrench, dtype=float)
 
+    def free_shift(self, wrench) -> np.ndarray:
+        """
+        Return the forces in null(Mᵀ) [N], shape (n,), that balance the wheels' traction.
+
+        Added to the least-norm forces of eq. (21) for ``wrench`` [F_x, F_y, τ] they give the
+        split that minimises the largest utilisation max_i |f_i| / (mu N_i), with the loads
+        ``N`` of that wrench (load transfer included): the force moves toward the loaded wheels
+        and the robot's motion is the same ("torque vectoring"). Zero with three wheels. One
+        free direction (four wheels) has a closed form (:func:`_balance_one`); more, the
+        linear program of :func:`best_free_forces`. A wheel lifting off (N_i <= 0) is given
+        a tiny limit, so the split moves its force to the others as far as it can.
+        """
+        free = self.free_forces
+        if free.shape[1] == 0:
+            return np.zeros(free.shape[0])
+        wrench = np.asarray(wrench, dtype=float)
+        forces = self.allocation @ wrench
+        floor = _LIFTED_LIMIT * self.mass * self.gravity
+        limits = np.maximum(self.mu * self.loads(wrench), floor * max(self.mu, 1.0))
+        if free.shape[1] == 1:
+            return free[:, 0] * _balance_one(forces, free[:, 0], limits)
+        return best_free_forces(forces, limits, free)[0] - forces
+
+    def translation_limit(self, direction, ceiling: float, *, vectoring: bool = False) -> float:
+        """
+        Return min(``ceiling``, the floor's limit) [m/s²] of a translation from rest.
+
+        ``direction`` [x, y] in base_link (any length > 0): the largest acceleration along it
+        that keeps every wheel within traction, load transfer included, found as the traction
+        scale of ``ceiling`` in that direction (so it is ``ceiling`` when the floor carries
+        that much).
+        """
+        x, y = float(direction[0]), float(direction[1])
+        length = math.hypot(x, y)
+        wanted = self.inertia @ np.array([ceiling * x / length, ceiling * y / length, 0.0])
+        return ceiling * self.traction_scale(wanted, np.zeros(3), vectoring=vectoring)
+
     def traction_scale(self, wrench_per_unit: np.ndarray, wrench_fixed: np.ndarray, *,
                        vectoring: bool = False) -> float:
         """
@@ -142,12 +186,66 @@ def _vectoring_scale(f1: np.ndarray, f0: np.ndarray, c1: np.ndarray, c0: np.ndar
     # Variables x = [s, t]; rows ±(f1 s + f0 + Z t) - c1 s <= c0.
     rows = np.vstack((np.column_stack((f1 - c1, free)), np.column_stack((-f1 - c1, -free))))
     bounds = np.concatenate((c0 - f0, c0 + f0))
-    result = linprog(c=np.concatenate(([-1.0], np.zeros(dimension))), A_ub=rows,
-                     b_ub=bounds, bounds=[(0.0, 1.0)] + [(None, None)] * dimension,
-                     method='highs')
-    if result.status != 0:
+    if dimension == 1:
+        best = _plane_program(rows, bounds)
+    else:
+        result = linprog(c=np.concatenate(([-1.0], np.zeros(dimension))), A_ub=rows,
+                         b_ub=bounds, bounds=[(0.0, 1.0)] + [(None, None)] * dimension,
+                         method='highs')
+        best = result.x[0] if result.status == 0 else None
+    if best is None:
         return plain
-    return float(max(plain, min(result.x[0], 1.0)))
+    return float(max(plain, min(best, 1.0)))
+
+
+def _plane_program(rows: np.ndarray, bounds: np.ndarray) -> Optional[float]:
+    """
+    Return max s over (s, t) with ``rows @ [s, t] <= bounds`` and 0 <= s <= 1; None if none.
+
+    The linear program in two variables of a four-wheel robot, solved exactly by its
+    vertices: the optimum of a bounded feasible LP lies where two constraints meet, so every
+    crossing of two constraint lines is tried and the feasible one with the largest s kept
+    (n = 4: 45 crossings, microseconds where a general solver takes milliseconds).
+    """
+    rows = np.vstack((rows, [[1.0, 0.0], [-1.0, 0.0]]))
+    bounds = np.concatenate((bounds, [1.0, 0.0]))
+    first, second = np.triu_indices(rows.shape[0], 1)
+    a, b = rows[first], rows[second]
+    determinant = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    regular = np.abs(determinant) > 1e-12 * (np.abs(a).max(axis=1) * np.abs(b).max(axis=1))
+    a, b, determinant = a[regular], b[regular], determinant[regular]
+    u, w = bounds[first[regular]], bounds[second[regular]]
+    s = (u * b[:, 1] - w * a[:, 1]) / determinant
+    t = (a[:, 0] * w - b[:, 0] * u) / determinant
+    slack = rows @ np.vstack((s, t)) - bounds[:, None]
+    scale = _FEASIBILITY_TOLERANCE * 1e3 * (np.abs(bounds).max() + 1.0)
+    feasible = np.all(slack <= scale, axis=0)
+    if not np.any(feasible):
+        return None
+    return float(np.max(s[feasible]))
+
+
+def _balance_one(forces: np.ndarray, direction: np.ndarray, limits: np.ndarray) -> float:
+    """
+    Return t minimising max_i |f_i + z_i t| / c_i, exactly (one free direction).
+
+    The utilisations are the 2n lines ±(a_i + b_i t), a = f / c, b = z / c; the minimum of
+    their maximum is, by LP duality, the largest value at which a falling line meets a rising
+    one: with alpha_i = sign(b_i) a_i and beta_i = |b_i|, the rising lines are
+    alpha_j + beta_j t, the falling ones -alpha_i - beta_i t, and they meet at
+    t = -(alpha_i + alpha_j) / (beta_i + beta_j) with the value
+    (alpha_j beta_i - alpha_i beta_j) / (beta_i + beta_j). The pair with the largest value
+    gives t. Wheels outside the free direction (z_i = 0) cannot change it.
+    """
+    a, b = forces / limits, direction / limits
+    moving = np.abs(b) > 1e-12 * np.max(np.abs(b))
+    if not np.any(moving):
+        return 0.0
+    alpha, beta = (a * np.sign(b))[moving], np.abs(b)[moving]
+    total = beta[:, None] + beta[None, :]
+    value = (alpha[None, :] * beta[:, None] - alpha[:, None] * beta[None, :]) / total
+    falling, rising = np.unravel_index(np.argmax(value), value.shape)
+    return float(-(alpha[falling] + alpha[rising]) / total[falling, rising])
 
 
 def best_free_forces(forces: np.ndarray, limits: np.ndarray,

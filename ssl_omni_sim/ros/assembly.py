@@ -27,6 +27,8 @@ class HeardTopics(Protocol):
     states: Dict[int, tuple]
     #: /odom by stamp [ns]: (pose [x, y, psi] in odom, body twist [v, v_n, omega]).
     odometry: Dict[int, tuple]
+    #: /ground_truth by stamp [ns]: the same, the body's true pose and twist.
+    ground_truth: Dict[int, tuple]
     #: /reference_twist by stamp [ns]: the controller's limited reference, shape (3,).
     references: Dict[int, np.ndarray]
     #: cmd_vel the driver sent, by stamp [ns]: the twist (v, v_n, omega) [m/s, m/s, rad/s].
@@ -95,6 +97,13 @@ def assemble_record(heard: HeardTopics, params: OmniParams, scenario: Scenario, 
     if exact:
         saturated |= np.max(np.abs(applied - np.clip(currents, -limit, limit)), axis=1) > 1e-9
     model = OmniModel(params)
+    # The truth where the plant publishes it (every model does); else the wheel odometry.
+    truth = (latest_at(heard.ground_truth, stamps[1:], (np.zeros(3), np.zeros(3)))
+             if heard.ground_truth else odometry)
+    true_twist = np.array([value[1] for value in truth]).reshape(-1, 3)
+    # s = r omega - M v_r (the residual of eq. 2), from the measured speeds: exact without
+    # encoder noise (the state and the truth carry the same stamp).
+    slip = model.wheel_radius * speeds.reshape(-1, count) - true_twist @ model.M.T
     return RunRecord(
         scenario=scenario.name, mode=params.controller.mode, period=period,
         time=np.array(stamps[:-1]) * 1e-9,
@@ -106,4 +115,7 @@ def assemble_record(heard: HeardTopics, params: OmniParams, scenario: Scenario, 
         saturated=saturated,
         null_space_speed=np.linalg.norm(speeds @ model.null_projector.T, axis=1),
         copper_loss=float(last_sample.copper_loss),
-        electrical_energy=float(last_sample.electrical_energy), max_current=limit)
+        electrical_energy=float(last_sample.electrical_energy), max_current=limit,
+        slip_speeds=slip, true_twist=true_twist,
+        true_pose=np.array([value[0] for value in truth]).reshape(-1, 3),
+        slip_velocity=params.floor.slip_velocity)

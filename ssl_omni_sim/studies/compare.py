@@ -111,6 +111,9 @@ TABLE_ROWS = (
     ('null_space_rms_radps', 'null-space speed RMS [rad/s]'),
     ('final_position_error_m', 'final position error [m]'),
     ('final_heading_error_rad', 'final heading error [rad]'),
+    ('peak_slip_mps', 'peak slip, worst wheel [m/s]'),
+    ('sliding_time_s', 'time sliding [s]'),
+    ('odom_drift_m', 'odom drift at the end [m]'),
 )
 #: Rows of the summary over the scenario set.
 SUMMARY_ROWS = (

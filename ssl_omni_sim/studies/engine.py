@@ -67,6 +67,9 @@ CLOSED_LOOP_COLUMNS = (
     ('null_space_rms_radps', 'RMS null-space speed |P w| [rad/s]'),
     ('final_position_error_m', 'final position error [m]'),
     ('final_heading_error_rad', 'final heading error [rad]'),
+    ('peak_slip_mps', 'peak slip speed, worst wheel [m/s]'),
+    ('sliding_time_s', 'time any wheel slid [s]'),
+    ('odom_drift_m', 'final odom drift from the true pose [m]'),
 )
 #: Envelope figures of a variant: (column, description).
 ENVELOPE_COLUMNS = (
@@ -178,6 +181,9 @@ def run_figures(report: RunReport, wheel_distance: float) -> Dict[str, float]:
         'null_space_rms_radps': report.null_space_rms,
         'final_position_error_m': report.final_position_error,
         'final_heading_error_rad': report.final_heading_error,
+        'peak_slip_mps': max(report.peak_slip),
+        'sliding_time_s': report.sliding_time,
+        'odom_drift_m': report.odom_drift,
     }
 
 

@@ -46,6 +46,14 @@ class RunRecord:
         |P omega_w| [rad/s] (MODEL_NOTES P2).
     copper_loss, electrical_energy : float
         Energy over the run [J].
+    slip_speeds : ndarray, shape (k, n)
+        Each wheel's slip s = r omega_i - (M v_r)_i [m/s] at the end of the step, v_r the
+        body's true twist (zero on the no-slip models ``seed`` and ``rigid_body``).
+    true_twist, true_pose : ndarray, shape (k, 3)
+        The body's true twist (base_link) and pose (odom) at the end of the step: where the
+        wheels slip, ``twist`` and ``pose`` are the wheel odometry's, and these the truth.
+    slip_velocity : float
+        ``floor.slip_velocity`` of the plant [m/s]: the scale of "slipping".
 
     """
 
@@ -65,6 +73,10 @@ class RunRecord:
     copper_loss: float
     electrical_energy: float
     max_current: float
+    slip_speeds: np.ndarray
+    true_twist: np.ndarray
+    true_pose: np.ndarray
+    slip_velocity: float
 
 
 def run_lockstep(params: OmniParams, scenario: Scenario, *,
@@ -102,9 +114,9 @@ def run_lockstep(params: OmniParams, scenario: Scenario, *,
     period = 1.0 / control_rate
     steps = int(round(scenario.duration * control_rate))
     resend = max(1, int(round(control_rate / command_rate_hz)))
-    columns: List[list] = [[] for _ in range(10)]
+    columns: List[list] = [[] for _ in range(13)]
     (times, commands, references, twists, poses, currents, applied, speeds, saturated,
-     null) = columns
+     null, slips, true_twists, true_poses) = columns
     command = (0.0, 0.0, 0.0)
     # The loop runs a few hundred thousand times in a sweep: bound methods and appends as
     # locals, and the record kept as lists of the (already fresh) arrays.
@@ -134,6 +146,9 @@ def run_lockstep(params: OmniParams, scenario: Scenario, *,
         speeds.append(sample.wheel_speeds)
         saturated.append(output.saturated or limited)
         null.append(sample.null_space_speed)
+        slips.append(sample.slip_speeds)
+        true_twists.append(sample.true_twist)
+        true_poses.append(sample.true_pose)
     return RunRecord(
         scenario=scenario.name, mode=controller.setup.gains.mode, period=period,
         time=np.array(times), command=np.array(commands, dtype=float),
@@ -142,4 +157,8 @@ def run_lockstep(params: OmniParams, scenario: Scenario, *,
         wheel_speeds=np.array(speeds), saturated=np.array(saturated, dtype=bool),
         null_space_speed=np.array(null), copper_loss=float(sample.copper_loss),
         electrical_energy=float(sample.electrical_energy),
-        max_current=controller.params.motor.max_current)
+        max_current=controller.params.motor.max_current,
+        slip_speeds=np.array(slips).reshape(-1, plant.params.robot.wheel_count),
+        true_twist=np.array(true_twists).reshape(-1, 3),
+        true_pose=np.array(true_poses).reshape(-1, 3),
+        slip_velocity=plant.params.floor.slip_velocity)

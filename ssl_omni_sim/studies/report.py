@@ -4,8 +4,11 @@ The tracking report of a closed-loop run: the figures an SSL engineer reads firs
 From a :class:`~ssl_omni_sim.studies.lockstep.RunRecord`: RMS and peak body-velocity error per axis
 against the limited reference; rise (10-90 %) and settling (2 % band) time of each step of the
 command; peak and RMS current per wheel; copper-loss energy; the fraction of time any wheel
-saturated; the null-space speed (MODEL_NOTES P2); and the final pose error against the path
-the commanded twist itself would give (integrated exactly, arc by arc).
+saturated; the null-space speed (MODEL_NOTES P2); the final pose error against the path
+the commanded twist itself would give (integrated exactly, arc by arc); and the floor: each
+wheel's peak and RMS slip speed, the time any wheel slid (|s_i| beyond
+:data:`SLIDING_FACTOR` times ``floor.slip_velocity``), and how far the wheel odometry drifted
+from the true pose (zero on the no-slip plants).
 """
 
 from dataclasses import asdict, dataclass
@@ -25,6 +28,10 @@ STEP_THRESHOLD = 0.2
 MIN_STEP_SEGMENT = 0.3
 #: Settling band, as a fraction of the step size.
 SETTLING_BAND = 0.02
+#: A wheel slides when |s_i| exceeds this many floor.slip_velocity: its contact force is then
+#: within 1e-4 of mu N_i (tanh 5), the floor gives no more, and asking more only spins the
+#: wheel (the controller's slip flag uses the same factor).
+SLIDING_FACTOR = 5.0
 
 
 @dataclass(frozen=True)
@@ -58,6 +65,16 @@ class RunReport:
     null_space_peak: float
     final_position_error: float
     final_heading_error: float
+    #: Per wheel, the peak and RMS of |s_i| [m/s] (zero on the no-slip plants).
+    peak_slip: Tuple[float, ...]
+    rms_slip: Tuple[float, ...]
+    #: Time any wheel's |s_i| exceeded SLIDING_FACTOR slip_velocity [s].
+    sliding_time: float
+    #: Wheel odometry against the true pose: position at the end and its peak [m], heading
+    #: at the end [rad].
+    odom_drift: float
+    odom_heading_drift: float
+    peak_odom_drift: float
 
     def as_dict(self) -> dict:
         """Return the report as JSON-ready values."""
@@ -141,6 +158,9 @@ def analyse(record: RunRecord, scenario: Scenario) -> RunReport:
     error = record.twist - record.reference
     target = commanded_path_points(scenario, record.period, record.time.size)[-1]
     final = record.pose[-1]
+    slip = np.abs(record.slip_speeds)
+    sliding = np.any(slip > SLIDING_FACTOR * record.slip_velocity, axis=1)
+    drift = np.hypot(*(record.pose[:, :2] - record.true_pose[:, :2]).T)
     return RunReport(
         scenario=record.scenario, mode=record.mode,
         duration=float(record.time.size * record.period),
@@ -155,7 +175,14 @@ def analyse(record: RunRecord, scenario: Scenario) -> RunReport:
         null_space_rms=float(np.sqrt(np.mean(record.null_space_speed ** 2))),
         null_space_peak=float(np.max(record.null_space_speed)),
         final_position_error=float(np.hypot(*(final[:2] - target[:2]))),
-        final_heading_error=float(abs(math.remainder(final[2] - target[2], 2 * math.pi))))
+        final_heading_error=float(abs(math.remainder(final[2] - target[2], 2 * math.pi))),
+        peak_slip=tuple(float(x) for x in np.max(slip, axis=0)),
+        rms_slip=tuple(float(x) for x in np.sqrt(np.mean(slip ** 2, axis=0))),
+        sliding_time=float(np.count_nonzero(sliding) * record.period),
+        odom_drift=float(drift[-1]),
+        odom_heading_drift=float(abs(math.remainder(final[2] - record.true_pose[-1, 2],
+                                                    2 * math.pi))),
+        peak_odom_drift=float(np.max(drift)))
 
 
 def format_report(report: RunReport) -> str:
@@ -180,4 +207,12 @@ def format_report(report: RunReport) -> str:
               f'{report.null_space_peak:.3g} rad/s',
               f'  final pose against the commanded path: {report.final_position_error:.4f} m, '
               f'{report.final_heading_error:.4f} rad']
+    if max(report.peak_slip) > 0.0 or report.peak_odom_drift > 0.0:
+        peaks = ', '.join(f'{x:.3f}' for x in report.peak_slip)
+        rms = ', '.join(f'{x:.3f}' for x in report.rms_slip)
+        lines += [f'  slip per wheel [m/s]: peak {peaks}; RMS {rms}',
+                  f'  sliding (|s| > {SLIDING_FACTOR:g} slip_velocity): '
+                  f'{report.sliding_time:.3f} s;  odom drift from the truth: '
+                  f'{report.odom_drift:.4f} m (peak {report.peak_odom_drift:.4f} m), '
+                  f'{report.odom_heading_drift:.4f} rad at the end']
     return '\n'.join(lines)
