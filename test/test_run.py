@@ -251,3 +251,30 @@ def test_scenario_shorter_than_a_control_period_is_refused(tmp_path):
     assert result.returncode == 2
     assert len(result.stderr.strip().splitlines()) == 1
     assert 'duration must be at least one control period' in result.stderr
+
+
+def test_a_traction_run_reports_the_slip_the_headless_run_does(tmp_path):
+    """
+    On the traction plant the DDS run's slip and drift equal the headless run's.
+
+    Over DDS the slip comes from ground_truth and the measured wheel speeds
+    (s = r omega - M v_true), headless from the plant's own samples: two paths, one figure.
+    """
+    scenario_path = tmp_path / 'short.yaml'
+    scenario_path.write_text(SCENARIO)
+    text = open(REPORT_CONFIG, encoding='utf-8').read()
+    text += 'omni_plant:\n  ros__parameters:\n    plant:\n      model: traction\n'
+    config = tmp_path / 'traction.yaml'
+    config.write_text(text)
+    result = _run('--config', str(config), '--scenario', str(scenario_path), '--json')
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    scenario = load_scenario_file(str(scenario_path))
+    headless = analyse(run_lockstep(make_params(), scenario,
+                                    plant_params=make_params(**{'plant.model': 'traction'}),
+                                    command_rate_hz=1000.0), scenario).as_dict()
+    assert max(headless['peak_slip']) > 0.005
+    for key in ('peak_slip', 'rms_slip', 'sliding_time', 'odom_drift', 'peak_odom_drift',
+                'rms_error'):
+        np.testing.assert_allclose(report[key], headless[key], rtol=1e-9, atol=1e-12,
+                                   err_msg=key)

@@ -67,7 +67,8 @@ def assemble_record(heard: HeardTopics, params: OmniParams, scenario: Scenario, 
     Raises
     ------
     RuntimeError
-        With ``exact``, if a state, an odometry message or a current command is missing.
+        With ``exact``, if a state, an odometry or ground-truth message or a current command
+        is missing.
 
     """
     period = 1.0 / params.controller.rate_hz
@@ -76,7 +77,8 @@ def assemble_record(heard: HeardTopics, params: OmniParams, scenario: Scenario, 
     # rate whose period is no whole number of nanoseconds drift apart.
     stamps = [stamp_ns(seconds_to_time(k * period)) for k in range(steps + 1)]
     if exact:
-        missing = [s for s in stamps[1:] if s not in heard.odometry or s not in heard.states]
+        missing = [s for s in stamps[1:] if s not in heard.odometry or s not in heard.states
+                   or s not in heard.ground_truth]
         if missing or len(heard.currents) < steps:
             raise RuntimeError(f'the run lost messages: {len(missing)} states, '
                                f'{steps - len(heard.currents)} current commands')

@@ -129,7 +129,8 @@ class ScenarioDriver(Node):
         if final is None:
             return False
         # In real time a sample may be lost; in lockstep none is, and the last must be in.
-        return not self._lockstep or (final in self.states and final in self.odometry)
+        return not self._lockstep or (final in self.states and final in self.odometry
+                                      and final in self.ground_truth)
 
     def _send_command(self, stamp_ns: int) -> None:
         twist = self._scenario.command_at(stamp_ns * 1e-9)
