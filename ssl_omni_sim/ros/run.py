@@ -101,26 +101,29 @@ class ScenarioDriver(Node):
         def callback(data: bytes) -> None:
             message = deserialize_message(data, message_class)
             try:
-                handler(message)
+                log_time = handler(message)
             except MessageError as error:   # the run's own nodes never send one
                 self.get_logger().warning(f'{topic} dropped: {error}', throttle_duration_sec=1.0)
                 return
-            if self._recorder is not None:
-                self._recorder.write(topic, data, int(round(self.sim_time * 1e9)))
+            # None: a state the plant sent again while it waited for an answer (lockstep),
+            # heard already: recorded once, at its own stamp, so two runs record the same.
+            if self._recorder is not None and log_time is not None:
+                self._recorder.write(topic, data, log_time)
         return callback
 
-    def _on_clock(self, msg: Clock) -> None:
+    def _on_clock(self, msg: Clock) -> Optional[int]:
         stamp_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
         if stamp_ns <= self._last_clock_ns:
-            return  # the plant sent its state again while it waited for an answer
+            return None  # the plant sent its state again while it waited for an answer
         self._last_clock_ns = stamp_ns
         self.sim_time = stamp_ns * 1e-9
         if self.sim_time >= self._scenario.duration - 1e-12:
             self._final_ns = stamp_ns
-            return
+            return stamp_ns
         if self._lockstep or self.sim_time >= self._next_command_time - 1e-12:
             self._next_command_time = self.sim_time + 1.0 / REALTIME_COMMAND_RATE_HZ
             self._send_command(stamp_ns)
+        return stamp_ns
 
     @property
     def finished(self) -> bool:
@@ -139,28 +142,39 @@ class ScenarioDriver(Node):
         if self._recorder is not None:
             self._recorder.write('/cmd_vel', serialize_message(msg), stamp_ns)
 
-    def _on_states(self, msg: JointState) -> None:
-        stamp = stamp_ns(msg.header.stamp)
-        if stamp not in self.states:
-            self.states[stamp] = joint_state_to_arrays(msg, self._names)
+    # Each handler returns the log time to record the message at [ns], or None for a
+    # stamp heard already (not recorded again).
 
-    def _on_currents(self, msg: Float64MultiArray) -> None:
+    def _on_states(self, msg: JointState) -> Optional[int]:
+        return _first(self.states, stamp_ns(msg.header.stamp),
+                      lambda: joint_state_to_arrays(msg, self._names))
+
+    def _on_currents(self, msg: Float64MultiArray) -> int:
         # No stamp: the command answers the state of the last /clock seen.
         self.currents.append((self._last_clock_ns,
                               float64_multi_array_to_array(msg, len(self._names))))
+        return max(self._last_clock_ns, 0)
 
-    def _on_reference(self, msg: TwistStamped) -> None:
-        self.references[stamp_ns(msg.header.stamp)] = twist_stamped_to_array(msg)
-
-    def _on_odometry(self, msg: Odometry) -> None:
+    def _on_reference(self, msg: TwistStamped) -> int:
         stamp = stamp_ns(msg.header.stamp)
-        if stamp not in self.odometry:
-            self.odometry[stamp] = odometry_to_arrays(msg)
+        self.references[stamp] = twist_stamped_to_array(msg)
+        return stamp
 
-    def _on_ground_truth(self, msg: Odometry) -> None:
-        stamp = stamp_ns(msg.header.stamp)
-        if stamp not in self.ground_truth:
-            self.ground_truth[stamp] = odometry_to_arrays(msg)
+    def _on_odometry(self, msg: Odometry) -> Optional[int]:
+        return _first(self.odometry, stamp_ns(msg.header.stamp),
+                      lambda: odometry_to_arrays(msg))
+
+    def _on_ground_truth(self, msg: Odometry) -> Optional[int]:
+        return _first(self.ground_truth, stamp_ns(msg.header.stamp),
+                      lambda: odometry_to_arrays(msg))
+
+
+def _first(heard: Dict[int, tuple], stamp: int, convert) -> Optional[int]:
+    """Keep ``convert()`` under ``stamp`` unless heard already; return the stamp or None."""
+    if stamp in heard:
+        return None
+    heard[stamp] = convert()
+    return stamp
 
 
 def _node_overrides(params_flat: Dict[str, object], lockstep: bool, plant: bool):

@@ -1,0 +1,77 @@
+"""
+``ssl_omni identify``: the robot's parameters from an MCAP recording of its wheel states.
+
+Reads ``--wheel-states-topic`` (sensor_msgs/JointState: velocity [rad/s], effort = applied
+current [A]) of a recording as ``ssl_omni run --record`` or ``ros2 bag record -s mcap``
+writes it, fits eq. (21) with the velocity-product term and dry friction
+(:mod:`ssl_omni_sim.studies.identify`), prints the estimates with their 95 % intervals, the
+fit and a validation on the last 30 % (or one JSON object), and writes the params file
+(``--out``) and the plot (``--plot``). Bad input: exit code 2 and one line.
+"""
+
+import argparse
+import json
+import sys
+
+from ssl_omni_sim.cli.args import check_output
+from ssl_omni_sim.studies.config import load_config
+from ssl_omni_sim.studies.identify import identify
+from ssl_omni_sim.studies.identify_report import (format_identification, identification_json,
+                                                  params_file_text, plot_identification)
+from ssl_omni_sim.studies.recordings import read_mcap
+
+
+def _joint_names(arguments: argparse.Namespace, count: int):
+    names = arguments.joint_names or [f'wheel_{index + 1}' for index in range(count)]
+    if len(names) != count:
+        raise ValueError(f'argument --joint-names: {len(names)} names for the {count} wheels '
+                         'of the config')
+    if len(set(names)) != len(names):
+        raise ValueError('argument --joint-names: each name may be given once')
+    return names
+
+
+def _command_identify(arguments: argparse.Namespace) -> int:
+    check_output('--out', arguments.out, '.yaml')
+    check_output('--plot', arguments.plot, '.png')
+    _, params = load_config(arguments.config, node_name='omni_controller')
+    names = _joint_names(arguments, params.robot.wheel_count)
+    recording = read_mcap(arguments.recording, topic=arguments.wheel_states_topic,
+                          joint_names=names)
+    result = identify(params, recording)
+    if arguments.out:
+        with open(arguments.out, 'w', encoding='utf-8') as stream:
+            stream.write(params_file_text(result, arguments.config))
+    if arguments.plot:
+        plot_identification(result, arguments.plot)
+    if arguments.json:
+        json.dump(identification_json(result), sys.stdout)
+        sys.stdout.write('\n')
+    else:
+        print(format_identification(result))
+        if arguments.out:
+            print(f'  params file: {arguments.out}')
+        if arguments.plot:
+            print(f'  plot: {arguments.plot}')
+    return 0
+
+
+def add_parser(commands) -> None:
+    """Register ``ssl_omni identify``."""
+    parser = commands.add_parser(
+        'identify', help="the robot's parameters from an MCAP recording of its wheel states",
+        description='Least squares on the integrated equation error of eq. (21) with the '
+                    'velocity-product term and dry friction; 95 %% intervals; validation on '
+                    'the last 30 %% of the recording.')
+    parser.add_argument('--recording', required=True, metavar='FILE.mcap',
+                        help='MCAP recording (ROS 2 message encoding)')
+    parser.add_argument('--config', required=True, metavar='FILE',
+                        help='ROS 2 params file: the layout, K, N, eta and the starting values')
+    parser.add_argument('--out', metavar='FILE.yaml', help='write the identified params file')
+    parser.add_argument('--plot', metavar='PNG', help='write the fit and interval plot')
+    parser.add_argument('--json', action='store_true', help='print one JSON object')
+    parser.add_argument('--wheel-states-topic', default='/wheel_states', metavar='TOPIC',
+                        help='sensor_msgs/JointState topic (default /wheel_states)')
+    parser.add_argument('--joint-names', nargs='+', metavar='NAME',
+                        help='joint names in wheel order (default wheel_1 .. wheel_n)')
+    parser.set_defaults(handler=_command_identify)
