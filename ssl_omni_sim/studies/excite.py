@@ -37,6 +37,8 @@ USE = 0.45
 #: A coast-down of COAST_SECONDS starts every COAST_EVERY seconds (and one at the end).
 COAST_EVERY = 5.0
 COAST_SECONDS = 1.0
+#: The excitation fades out into each coast-down and in after it over this long [s].
+TAPER_SECONDS = 0.5
 
 
 def _multisines(duration: float, seed: int) -> Tuple[np.ndarray, np.ndarray]:
@@ -52,6 +54,14 @@ def _multisines(duration: float, seed: int) -> Tuple[np.ndarray, np.ndarray]:
             signals[:, axis] += np.sin(2.0 * math.pi * frequency * times + phase) * (
                 BAND_HZ[0] / frequency) ** 0.75
     return times, signals
+
+
+def _window(times: np.ndarray, end: float) -> np.ndarray:
+    """Return 1 while exciting, 0 in the coast-downs, raised-cosine fades (from rest too)."""
+    phase = times % COAST_EVERY
+    to_coast = np.minimum(COAST_EVERY - COAST_SECONDS - phase, end - times)
+    distance = np.clip(np.minimum(to_coast, phase), 0.0, TAPER_SECONDS) / TAPER_SECONDS
+    return np.where(to_coast <= 0.0, 0.0, 0.5 - 0.5 * np.cos(math.pi * distance))
 
 
 def excitation_limits(params: OmniParams) -> dict:
@@ -84,6 +94,7 @@ def excite_scenario(params: OmniParams, *, seconds: float = 20.0, seed: int = 0)
         raise ValueError(f'argument --seconds: must be a finite number >= '
                          f'{2.0 * COAST_SECONDS:g}, got {seconds!r}')
     times, signals = _multisines(seconds - COAST_SECONDS, seed)
+    signals *= _window(times, seconds - COAST_SECONDS)[:, np.newaxis]
     limits = excitation_limits(params)
     rates = np.gradient(signals, UPDATE_PERIOD, axis=0)
     linear_speed = np.max(np.hypot(signals[:, 0], signals[:, 1]))
@@ -97,8 +108,6 @@ def excite_scenario(params: OmniParams, *, seconds: float = 20.0, seed: int = 0)
     wheel = np.max(np.abs(model.wheel_speeds(twists.T)))
     if wheel > USE * limits['wheel_speed']:
         twists *= USE * limits['wheel_speed'] / wheel
-    coasting = (times % COAST_EVERY) >= COAST_EVERY - COAST_SECONDS
-    twists[coasting] = 0.0
     segments: List[Tuple[float, Tuple[float, float, float]]] = []
     for time, twist in zip(times, twists):
         value = tuple(round(float(x), 6) for x in twist)
@@ -120,7 +129,8 @@ def scenario_yaml(scenario: Scenario, params: OmniParams, *, seed: int, config: 
         f'# Multisines on v, v_n, omega: {3 * LINES} log-spaced lines in '
         f'{BAND_HZ[0]:g}-{BAND_HZ[1]:g} Hz (interleaved per axis), random phases,',
         f'# held {UPDATE_PERIOD:g} s; a coast-down (zero command) of {COAST_SECONDS:g} s every '
-        f'{COAST_EVERY:g} s and at the end.',
+        f'{COAST_EVERY:g} s and at the end,',
+        f'# faded out and in over {TAPER_SECONDS:g} s.',
         f'# Within {USE:.0%} of: |[v, v_n]| {limits["linear_velocity"]:g} m/s, |omega| '
         f'{limits["angular_velocity"]:g} rad/s, acceleration {limits["linear_acceleration"]:.3g}'
         f' m/s^2 and {limits["angular_acceleration"]:.3g} rad/s^2 (controller and floor), '
@@ -130,5 +140,6 @@ def scenario_yaml(scenario: Scenario, params: OmniParams, *, seed: int, config: 
         'segments:',
     ]
     for start, twist in zip(scenario.times, scenario.twists):
-        lines.append(f'  - {{t: {start:g}, twist: [{twist[0]:g}, {twist[1]:g}, {twist[2]:g}]}}')
+        values = ', '.join(repr(float(value)) for value in twist)
+        lines.append(f'  - {{t: {float(start)!r}, twist: [{values}]}}')
     return '\n'.join(lines) + '\n'

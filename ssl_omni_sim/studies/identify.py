@@ -47,6 +47,8 @@ BAND_FACTOR = 10.0
 MAX_RELATIVE_STD_ERROR = 0.25
 #: Singular values of the scaled regressor below this fraction of the largest: rank-deficient.
 RANK_TOLERANCE = 1e-9
+#: Indices of theta that must be > 0 (m, I_o, J_eq).
+POSITIVE = (0, 3, 4)
 #: Lags of the Newey-West covariance (adjacent windows share an end sample).
 COVARIANCE_LAGS = 2
 #: Passes of the end correction (each uses the previous estimate's rates).
@@ -329,16 +331,23 @@ def _prior(params: OmniParams) -> Tuple[np.ndarray, np.ndarray]:
 
 
 def fit_linear(geometry: Geometry, recording: WheelRecording, prior: np.ndarray,
-               scale: np.ndarray, *, window: float = DEFAULT_WINDOW) -> LinearFit:
+               scale: np.ndarray, *, window: float = DEFAULT_WINDOW
+               ) -> Tuple[LinearFit, LinearFit]:
     """
     Fit theta, holding at the prior what the data do not determine; see the module.
 
-    A parameter is held when the scaled regressor is rank-deficient in its direction or its
-    relative standard error (against ``scale`` for the CM offset) exceeds
-    :data:`MAX_RELATIVE_STD_ERROR`; the worst one first, then fitted again.
+    Returns the final fit and the first, with every parameter free (what the data say of
+    the held ones).
+
+    A parameter is held when the scaled regressor is rank-deficient in its direction, an
+    inertia (:data:`POSITIVE`) comes out <= 0, or its relative standard error (against
+    ``scale`` for the CM offset) exceeds :data:`MAX_RELATIVE_STD_ERROR`; the worst one
+    first, then fitted again. The others are then estimated with it at the config's value:
+    they are right only as far as that value is.
     """
     free = np.ones(len(prior), dtype=bool)
     theta = None
+    first = None
     for _ in range(len(prior)):
         fit = None
         for _ in range(PASSES):
@@ -350,14 +359,13 @@ def fit_linear(geometry: Geometry, recording: WheelRecording, prior: np.ndarray,
                     'the recording needs more motion')
             fit = solve(equations, prior, scale, free)
             theta = fit.theta if fit.theta[4] > 0.0 else None
+        first = first or fit
         worst = _least_determined(fit, scale)
-        if worst is None:
-            return fit
+        if worst is None or free.sum() == 1:
+            return fit, first
         free[worst] = False
-        if not free.any():
-            return fit
         theta = None
-    return fit
+    return fit, first
 
 
 def _least_determined(fit: LinearFit, scale: np.ndarray) -> Optional[int]:
@@ -373,6 +381,12 @@ def _least_determined(fit: LinearFit, scale: np.ndarray) -> Optional[int]:
     reference[1:3] = scale[1:3] * 10.0              # m x_cm, m y_cm: against m * l
     relative = std / np.maximum(reference, 1e-300)
     relative[~fit.free] = 0.0
+    # m, I_o and J_eq are inertias: an estimate <= 0 is noise, whatever its interval.
+    impossible = np.zeros(len(relative), dtype=bool)
+    impossible[list(POSITIVE)] = fit.theta[list(POSITIVE)] <= 0.0
+    if np.any(impossible & fit.free):
+        relative[~impossible] = 0.0
+        return int(np.argmax(np.where(impossible & fit.free, relative + 1.0, 0.0)))
     worst = int(np.argmax(relative))
     return worst if relative[worst] > MAX_RELATIVE_STD_ERROR else None
 
@@ -523,16 +537,21 @@ def identify(params: OmniParams, recording: WheelRecording, *,
     fitted, held_out = recording.split(fit_fraction) if validate else (recording, None)
     if not fitted.segments:
         raise IdentificationError(f'{recording.name}: no gap-free part to fit')
-    fit = fit_linear(geometry, fitted, prior, scale, window=window)
+    fit, first = fit_linear(geometry, fitted, prior, scale, window=window)
     theta, covariance = fit.theta, fit.covariance
     values, value_covariance, _ = _derived(theta, covariance, params)
     std = np.sqrt(np.maximum(np.diag(value_covariance), 0.0))
+    # A held value is reported as the data give it with every parameter free.
+    free_values, free_covariance, _ = _derived(first.theta, first.covariance, params)
+    free_std = np.sqrt(np.maximum(np.diag(free_covariance), 0.0))
     distance = float(np.mean(params.robot.wheel_distances))
     config = _config_values(params)
     parameters, relative = {}, {}
     usable = np.zeros(len(values), dtype=bool)
     for index, (name, unit, needs) in enumerate(PARAMETER_FILE_NAMES):
         free = bool(fit.free[list(needs)].all())
+        if not free:
+            values[index], std[index] = free_values[index], free_std[index]
         reference = distance if name.startswith('robot.com_offset') else abs(values[index])
         rse = std[index] / reference if reference > 0.0 else math.inf
         identifiable = bool(free and rse <= MAX_RELATIVE_STD_ERROR)
@@ -540,20 +559,25 @@ def identify(params: OmniParams, recording: WheelRecording, *,
         if not free:
             held = [LINEAR_PARAMETERS[i][0] for i in needs if not fit.free[i]]
             reason = (f'not determined by the data ({", ".join(held)} held at the config: '
-                      'rank deficiency or interval too wide); the config value is kept')
+                      'rank deficiency, interval too wide or not > 0); the config value is '
+                      'kept, and the other estimates assume it')
         elif not identifiable:
             reason = (f'relative standard error {rse:.3g} > {MAX_RELATIVE_STD_ERROR:g}; the '
                       'config value is kept')
-        usable[index] = identifiable
+        usable[index] = identifiable and free
         parameters[name] = Estimate(name, unit, float(values[index]), float(std[index]),
                                     float(config[index]), identifiable, reason)
         relative[name] = float(rse)
     derived = {}
     theta_std = np.sqrt(np.maximum(np.diag(covariance), 0.0))
+    first_std = np.sqrt(np.maximum(np.diag(first.covariance), 0.0))
     for index, label in ((4, 'J_eq'), (5, 'B_eq'), (6, 'T_c')):
         unit = LINEAR_PARAMETERS[index][1]
-        derived[label] = Estimate(label, unit, float(theta[index]), float(theta_std[index]),
-                                  float(prior[index]), bool(fit.free[index]))
+        held = not fit.free[index]
+        derived[label] = Estimate(
+            label, unit, float((first.theta if held else theta)[index]),
+            float((first_std if held else theta_std)[index]), float(prior[index]),
+            not held, 'held at the config (see the wheel value)' if held else '')
     new_params, notes = identified_params(params, values, usable)
     fit_report = _fit_report(fit, geometry, fitted, window)
     plant_params = simulation_params(params, theta, recording.period)
