@@ -13,7 +13,7 @@ import sys
 import time
 
 BENCHMARKS = ('bench_core', 'bench_lockstep', 'bench_plant', 'bench_nodes', 'bench_sweep',
-              'bench_firmware')
+              'bench_firmware', 'bench_identify')
 
 
 def main(argv=None) -> int:

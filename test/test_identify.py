@@ -13,13 +13,12 @@ import os
 
 from conftest import REPORT_CONFIG
 from matplotlib.image import imread
-from mcap_ros2.writer import Writer
 import numpy as np
 import pytest
 from ssl_omni_control.control.schema import CONTROLLER_SCHEMA
 from ssl_omni_sim.cli.main import main
 from ssl_omni_sim.plant.schema import PLANT_SCHEMA
-from ssl_omni_sim.ros.recording import message_definition
+from ssl_omni_sim.ros.joint_state_bag import joint_state, write_joint_states
 from ssl_omni_sim.studies import identify as ident
 from ssl_omni_sim.studies.config import load_config, load_params, params_from_flat
 from ssl_omni_sim.studies.excite import COAST_SECONDS, excitation_limits, excite_scenario, USE
@@ -169,6 +168,7 @@ def test_intervals_are_honest_over_20_seeds():
                                 validate=False)
         for name, z in _z_scores(result).items():
             hits[name] += abs(z) <= ident.Z95
+    print(hits)
     assert min(hits.values()) >= 17, hits
 
 
@@ -190,25 +190,15 @@ def test_no_rotation_leaves_the_inertia_unidentifiable():
 
 
 def _write_mcap(path, recording, *, names=None, topic='/wheel_states', mutate=None):
-    count = recording.wheel_count
-    names = names or [f'wheel_{index + 1}' for index in range(count)]
-    with open(path, 'wb') as stream:
-        writer = Writer(stream)
-        schema = writer.register_msgdef('sensor_msgs/msg/JointState',
-                                        message_definition('sensor_msgs/msg/JointState'))
-        for index, time in enumerate(recording.time):
-            stamp = int(round(time * 1e9))
-            message = {'header': {'stamp': {'sec': stamp // 1_000_000_000,
-                                            'nanosec': stamp % 1_000_000_000},
-                                  'frame_id': ''},
-                       'name': list(names), 'position': [0.0] * count,
-                       'velocity': recording.speeds[index].tolist(),
-                       'effort': recording.currents[index].tolist()}
-            if mutate is not None:
-                mutate(index, message)
-            writer.write_message(topic, schema, message, log_time=stamp, publish_time=stamp,
-                                 sequence=index)
-        writer.finish()
+    names = names or [f'wheel_{index + 1}' for index in range(recording.wheel_count)]
+    messages = []
+    for index, time in enumerate(recording.time):
+        stamp = int(round(time * 1e9))
+        message = joint_state(stamp, names, recording.speeds[index], recording.currents[index])
+        if mutate is not None:
+            mutate(index, message)
+        messages.append((stamp, message))
+    write_joint_states(str(path), messages, topic=topic)
 
 
 @pytest.fixture(scope='module')
