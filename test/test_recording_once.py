@@ -39,12 +39,16 @@ def _record(path) -> dict:
 
 @pytest.fixture(scope='module')
 def recordings(tmp_path_factory):
-    """Two recordings of one run in which the plant re-sends every state it waits on."""
+    """Return two recordings of one run in which the plant sends every state twice."""
     folder = tmp_path_factory.mktemp('once')
     patch = pytest.MonkeyPatch()
-    # The plant sends its last state again after this long without an answer: at 0.5 ms
-    # nearly every state of a DDS round trip is sent twice or more.
-    patch.setattr(plant_node, 'LOCKSTEP_REPEAT', 0.0005)
+    publish = plant_node.OmniPlantNode._publish
+
+    def twice(node, sample):
+        # What the plant does while it waits for an answer, here for every state.
+        publish(node, sample)
+        publish(node, sample)
+    patch.setattr(plant_node.OmniPlantNode, '_publish', twice)
     try:
         return _record(folder / 'a.mcap'), _record(folder / 'b.mcap')
     finally:

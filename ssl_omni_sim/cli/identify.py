@@ -61,8 +61,8 @@ def add_parser(commands) -> None:
     parser = commands.add_parser(
         'identify', help="the robot's parameters from an MCAP recording of its wheel states",
         description='Least squares on the integrated equation error of eq. (21) with the '
-                    'velocity-product term and dry friction; 95 %% intervals; validation on '
-                    'the last 30 %% of the recording.')
+                    'velocity-product term and dry friction; 95 % intervals; validation on '
+                    'the last 30 % of the recording.')
     parser.add_argument('--recording', required=True, metavar='FILE.mcap',
                         help='MCAP recording (ROS 2 message encoding)')
     parser.add_argument('--config', required=True, metavar='FILE',
