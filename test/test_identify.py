@@ -396,3 +396,33 @@ def test_end_to_end_identified_controller_tracks_better(tmp_path):
     print(figures)
     for name in ('step', 'square'):
         assert figures[name, 'identified'] < 0.97 * figures[name, 'shipped'], figures
+
+
+def test_instrumental_variables_remove_the_bias_of_noisy_speeds():
+    """At 0.5 rad/s least squares puts J_eq 6 s.e. low; instrumental variables within 3.3."""
+    _, params = _config()
+    recording = _recording(noise=0.5, seed=1, seconds=20.0)
+    geometry, (prior, scale) = ident.Geometry.of(params), ident._prior(params)
+    truth, _ = ident._prior(_hidden())
+    z = {}
+    for instrumental in (False, True):
+        _, free_fit = ident.fit_linear(geometry, recording, prior, scale,
+                                       instrumental=instrumental)
+        z[instrumental] = (free_fit.theta - truth) / np.sqrt(np.diag(free_fit.covariance))
+    assert z[False][4] < -3.29                       # J_eq, least squares
+    assert np.all(np.abs(z[True]) < 3.29), z[True]
+    result = ident.identify(params, recording, validate=False, estimator='instrumental')
+    assert result.fit['estimator'] == 'instrumental variables'
+
+
+def test_hausman_test_rejects_a_difference_beyond_the_spread():
+    """Estimates 5 s.e. apart: p < 1e-5; the same estimates: p = 1."""
+    free = np.ones(2, dtype=bool)
+    equations = None
+
+    def fit(theta, variance):
+        return ident.LinearFit(np.array(theta), np.diag(variance), free, np.ones(2),
+                               np.zeros(1), equations)
+    ordinary = fit([1.0, 2.0], [0.01, 0.01])
+    assert ident.hausman_test(ordinary, fit([1.5, 2.0], [0.02, 0.02])) < 1e-5
+    assert ident.hausman_test(ordinary, fit([1.0, 2.0], [0.02, 0.02])) == pytest.approx(1.0)

@@ -31,9 +31,11 @@ def _record(path) -> dict:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
         for _, channel, message, decoded in reader.iter_decoded_messages():
             topic = channel.topic
+            # Decoded: the CDR serializer leaves its alignment padding uninitialised, so
+            # equal messages may differ in those bytes.
             topics.setdefault(topic, []).append(
                 (message.log_time, _stamp(topic, decoded) if topic in STAMPED else None,
-                 message.data))
+                 repr(decoded)))
     return topics
 
 
@@ -67,7 +69,7 @@ def test_each_state_is_recorded_once(recordings):
 
 
 def test_two_runs_record_the_same_data_at_the_same_times(recordings):
-    """Same messages, same payloads, same log times (the state's stamp) on every topic."""
+    """Same messages, same contents, same log times (the state's stamp) on every topic."""
     first, second = recordings
     assert set(first) == set(second)
     for topic in first:

@@ -15,7 +15,7 @@ import sys
 
 from ssl_omni_sim.cli.args import check_output
 from ssl_omni_sim.studies.config import load_config
-from ssl_omni_sim.studies.identify import identify
+from ssl_omni_sim.studies.identify import ESTIMATORS, identify
 from ssl_omni_sim.studies.identify_report import (format_identification, identification_json,
                                                   params_file_text, plot_identification)
 from ssl_omni_sim.studies.recordings import read_mcap
@@ -38,7 +38,7 @@ def _command_identify(arguments: argparse.Namespace) -> int:
     names = _joint_names(arguments, params.robot.wheel_count)
     recording = read_mcap(arguments.recording, topic=arguments.wheel_states_topic,
                           joint_names=names)
-    result = identify(params, recording)
+    result = identify(params, recording, estimator=arguments.estimator)
     if arguments.out:
         with open(arguments.out, 'w', encoding='utf-8') as stream:
             stream.write(params_file_text(result, arguments.config))
@@ -74,4 +74,8 @@ def add_parser(commands) -> None:
                         help='sensor_msgs/JointState topic (default /wheel_states)')
     parser.add_argument('--joint-names', nargs='+', metavar='NAME',
                         help='joint names in wheel order (default wheel_1 .. wheel_n)')
+    parser.add_argument('--estimator', choices=ESTIMATORS, default='auto',
+                        help='least squares, instrumental variables (unbiased under speed '
+                             'noise, wider intervals), or auto: instrumental when the Hausman '
+                             'test finds least squares biased (default)')
     parser.set_defaults(handler=_command_identify)

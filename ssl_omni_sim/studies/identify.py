@@ -49,6 +49,11 @@ MAX_RELATIVE_STD_ERROR = 0.25
 RANK_TOLERANCE = 1e-9
 #: Indices of theta that must be > 0 (m, I_o, J_eq).
 POSITIVE = (0, 3, 4)
+#: The instruments of the instrumental-variable fit: the regressor this many windows back.
+INSTRUMENT_LAG = 2
+#: Below this Hausman p-value the speeds' noise biases least squares: the
+#: instrumental-variable fit is used instead.
+HAUSMAN_LEVEL = 0.01
 #: Lags of the Newey-West covariance (adjacent windows share an end sample).
 COVARIANCE_LAGS = 2
 #: Passes of the end correction (each uses the previous estimate's rates).
@@ -244,32 +249,83 @@ class LinearFit:
     equations: WindowEquations
 
 
+def instrument_pairs(equations: WindowEquations, lag: int = INSTRUMENT_LAG
+                     ) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return (rows, instruments): each row paired with the same wheel's row ``lag`` windows back.
+
+    The windows share no sample with the one ``lag`` >= 2 back, so the noise in that
+    window's regressor is independent of the row's equation error, while the excitation
+    (below a few hertz) keeps the two correlated.
+    """
+    lookup = np.full((equations.windows, int(equations.wheel.max()) + 1), -1)
+    lookup[equations.window, equations.wheel] = np.arange(len(equations.window))
+    back = equations.window - lag
+    candidates = np.where(back >= 0, lookup[np.maximum(back, 0), equations.wheel], -1)
+    rows = np.flatnonzero(candidates >= 0)
+    return rows, candidates[rows]
+
+
 def solve(equations: WindowEquations, prior: np.ndarray, scale: np.ndarray,
-          free: np.ndarray) -> LinearFit:
+          free: np.ndarray, *, instrumental: bool = False) -> LinearFit:
     """
     Least squares for the ``free`` parameters with the others held at ``prior``.
 
     Columns are scaled by ``scale`` (a typical value of each parameter) so that the
     singular values compare torque contributions; the covariance is Newey-West over the
-    windows (the rows of one window summed: the wheels' errors are correlated).
+    windows (the rows of one window summed: the wheels' errors are correlated). With
+    ``instrumental``, the instrumental-variable estimate ``(Z^T X)^-1 Z^T y`` with the
+    regressor two windows back as Z (:func:`instrument_pairs`), which the noise of the
+    speeds does not bias; its covariance is the same sandwich with Z.
     """
     regressor, impulse = equations.regressor, equations.impulse
     target = impulse - regressor[:, ~free] @ prior[~free]
     scaled = regressor[:, free] * scale[free]
-    solution, _, _, singular = np.linalg.lstsq(scaled, target, rcond=None)
+    singular = np.linalg.svd(scaled, compute_uv=False)
+    if instrumental:
+        rows, instruments = instrument_pairs(equations)
+        explained, instrument = scaled[rows], scaled[instruments]
+    else:
+        rows = np.arange(len(target))
+        explained = instrument = scaled
+    normal = instrument.T @ explained
+    solution = np.linalg.lstsq(normal, instrument.T @ target[rows], rcond=None)[0]
     theta = prior.copy()
     theta[free] = solution * scale[free]
-    residual = target - scaled @ solution
+    residual = target[rows] - explained @ solution
     scores = np.zeros((equations.windows, int(free.sum())))
-    np.add.at(scores, equations.window, scaled * residual[:, np.newaxis])
-    rows, columns = scaled.shape
-    information = np.linalg.pinv(scaled.T @ scaled)
-    long_run = newey_west(scores, COVARIANCE_LAGS) * rows / max(rows - columns, 1)
+    np.add.at(scores, equations.window[rows], instrument * residual[:, np.newaxis])
+    count, columns = explained.shape
+    inverse = np.linalg.pinv(normal)
+    long_run = newey_west(scores, COVARIANCE_LAGS) * count / max(count - columns, 1)
     covariance = np.zeros((len(prior), len(prior)))
-    inner = information @ long_run @ information
+    inner = inverse @ long_run @ inverse.T
     covariance[np.ix_(free, free)] = inner * np.outer(scale[free], scale[free])
     full_residual = impulse - regressor @ theta
     return LinearFit(theta, covariance, free.copy(), singular, full_residual, equations)
+
+
+def hausman_test(ordinary: LinearFit, instrumental: LinearFit) -> float:
+    """
+    Return the p-value of the Hausman test that least squares is unbiased.
+
+    Both fits on the same equations and free set; the statistic is ``d^T V^+ d`` with
+    ``d`` the difference of the estimates and ``V`` the difference of their covariances
+    (its positive eigenvalues), chi-square with that many degrees of freedom. A small
+    p-value means the noise of the speeds biases least squares (errors in variables).
+    """
+    from scipy.stats import chi2
+    free = ordinary.free
+    difference = (instrumental.theta - ordinary.theta)[free]
+    spread = (instrumental.covariance - ordinary.covariance)[np.ix_(free, free)]
+    norm = np.sqrt(np.maximum(np.diag(instrumental.covariance)[free], 1e-300))
+    values, vectors = np.linalg.eigh(spread / np.outer(norm, norm))
+    keep = values > 1e-9 * max(values.max(), 1e-300)
+    if not keep.any():
+        return 1.0
+    projected = vectors[:, keep].T @ (difference / norm)
+    statistic = float(np.sum(projected ** 2 / values[keep]))
+    return float(chi2.sf(statistic, int(keep.sum())))
 
 
 @dataclass(frozen=True)
@@ -331,8 +387,8 @@ def _prior(params: OmniParams) -> Tuple[np.ndarray, np.ndarray]:
 
 
 def fit_linear(geometry: Geometry, recording: WheelRecording, prior: np.ndarray,
-               scale: np.ndarray, *, window: float = DEFAULT_WINDOW
-               ) -> Tuple[LinearFit, LinearFit]:
+               scale: np.ndarray, *, window: float = DEFAULT_WINDOW,
+               instrumental: bool = False) -> Tuple[LinearFit, LinearFit]:
     """
     Fit theta, holding at the prior what the data do not determine; see the module.
 
@@ -357,7 +413,7 @@ def fit_linear(geometry: Geometry, recording: WheelRecording, prior: np.ndarray,
                     f'{recording.name}: {len(equations.impulse)} usable window equations '
                     f'(wheel speeds outside +-{BAND_FACTOR * geometry.coulomb_speed:g} rad/s); '
                     'the recording needs more motion')
-            fit = solve(equations, prior, scale, free)
+            fit = solve(equations, prior, scale, free, instrumental=instrumental)
             theta = fit.theta if fit.theta[4] > 0.0 else None
         first = first or fit
         worst = _least_determined(fit, scale)
@@ -514,14 +570,22 @@ def _fraction_explained(measured: np.ndarray, error: np.ndarray) -> float:
     return 1.0 - float(np.sum(error ** 2)) / spread if spread > 0.0 else math.nan
 
 
+#: How ``identify`` chooses between least squares and instrumental variables.
+ESTIMATORS = ('auto', 'least-squares', 'instrumental')
+
+
 def identify(params: OmniParams, recording: WheelRecording, *,
              window: float = DEFAULT_WINDOW, fit_fraction: float = FIT_FRACTION,
-             validate: bool = True) -> Identification:
+             validate: bool = True, estimator: str = 'auto') -> Identification:
     """
     Identify the robot of ``recording`` starting from the configuration ``params``.
 
     The first ``fit_fraction`` of the samples are fitted (:func:`fit_linear`), the rest
     simulated with the recorded currents (:func:`simulate_speeds`) and compared.
+    ``estimator`` 'auto' fits least squares and switches to instrumental variables when the
+    Hausman test finds it biased (p < :data:`HAUSMAN_LEVEL`); 'least-squares' and
+    'instrumental' force one (the second is unbiased under speed noise, with wider
+    intervals).
 
     Raises
     ------
@@ -538,6 +602,20 @@ def identify(params: OmniParams, recording: WheelRecording, *,
     if not fitted.segments:
         raise IdentificationError(f'{recording.name}: no gap-free part to fit')
     fit, first = fit_linear(geometry, fitted, prior, scale, window=window)
+    # Does the noise of the speeds bias least squares? Instrumental variables on the same
+    # equations tell (Hausman); if it does, the instrumental-variable fit is the estimate.
+    final = window_equations(geometry, fitted, window, fit.theta)
+    p_value = hausman_test(solve(final, prior, scale, fit.free),
+                           solve(final, prior, scale, fit.free, instrumental=True))
+    if estimator not in ESTIMATORS:
+        raise ValueError(f'estimator must be one of {", ".join(ESTIMATORS)}, got {estimator!r}')
+    instrumental = (estimator == 'instrumental'
+                    or (estimator == 'auto' and p_value < HAUSMAN_LEVEL))
+    estimator = 'least squares'
+    if instrumental:
+        fit, first = fit_linear(geometry, fitted, prior, scale, window=window,
+                                instrumental=True)
+        estimator = 'instrumental variables'
     theta, covariance = fit.theta, fit.covariance
     values, value_covariance, _ = _derived(theta, covariance, params)
     std = np.sqrt(np.maximum(np.diag(value_covariance), 0.0))
@@ -580,6 +658,7 @@ def identify(params: OmniParams, recording: WheelRecording, *,
             not held, 'held at the config (see the wheel value)' if held else '')
     new_params, notes = identified_params(params, values, usable)
     fit_report = _fit_report(fit, geometry, fitted, window)
+    fit_report.update(estimator=estimator, hausman_p_value=p_value)
     plant_params = simulation_params(params, theta, recording.period)
     validation, predicted = {}, None
     if validate and held_out is not None and held_out.segments:

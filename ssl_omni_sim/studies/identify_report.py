@@ -71,6 +71,8 @@ def format_identification(result: Identification) -> str:
         if name == 'wheel.coulomb_friction':
             lines.append('  combined quantities at the wheel (what the equation holds):')
     fit = result.fit
+    lines.append(f'  estimator: {fit["estimator"]} (Hausman test of least squares against '
+                 f'instrumental variables: p = {fit["hausman_p_value"]:.3g})')
     lines.append(f'  fit: {fit["samples"]} samples ({fit["duplicates"]} duplicates dropped, '
                  f'{fit["gaps"]} gaps), {fit["equations"]} window equations of '
                  f'{fit["window_s"]:g} s, condition number {fit["condition_number"]:.3g}')
