@@ -215,9 +215,9 @@ def plot_identification(result: Identification, path: str) -> None:
     residual_axis.legend(ncol=4, fontsize=7)
     names: List[str] = []
     for row, (name, estimate) in enumerate({**result.parameters, **result.derived}.items()):
-        reference = abs(estimate.prior) if estimate.prior else abs(estimate.estimate) or 1.0
-        if name.startswith('robot.com_offset'):
-            reference = 1.0
+        # Against the config's value, or the estimate where the config has 0.
+        by_config = bool(estimate.prior)
+        reference = abs(estimate.prior) if by_config else abs(estimate.estimate) or 1.0
         low, high = estimate.ci95
         color = 'C0' if estimate.identifiable else 'C3'
         interval_axis.errorbar([estimate.estimate / reference], [row],
@@ -225,7 +225,7 @@ def plot_identification(result: Identification, path: str) -> None:
                                      [(high - estimate.estimate) / reference]],
                                fmt='o', color=color, capsize=3)
         interval_axis.plot([estimate.prior / reference], [row], 'kx')
-        names.append(name + (' [m]' if reference == 1.0 else ' / config'))
+        names.append(name + (' / config' if by_config else ' / |estimate|'))
     interval_axis.set_yticks(range(len(names)), names, fontsize=8)
     interval_axis.set_title('estimates with 95 % intervals (red: not identifiable; x: config)')
     interval_axis.grid(True, alpha=0.3)
