@@ -8,7 +8,7 @@ import sys
 import pytest
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
-EXECUTABLES = ('ssl_omni', 'omni_controller', 'omni_plant')
+EXECUTABLES = ('ssl_omni', 'omni_controller', 'omni_plant', 'omni_grsim_bridge')
 SOURCE_ENTRIES = ('package.xml', 'setup.py', 'setup.cfg', 'resource', 'config',
                   'ssl_omni_control', 'ssl_omni_sim', 'msg_adapters')
 

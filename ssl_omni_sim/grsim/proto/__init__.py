@@ -1,0 +1,1 @@
+"""The SSL protocols' messages the grSim bridge speaks: definitions and generated modules."""
