@@ -83,7 +83,7 @@ class VisionSocket:
 
     @property
     def port(self) -> Optional[int]:
-        """Return the bound port (the free one chosen for port 0), or None while unbound."""
+        """Return the bound port, the free one chosen for 0, or None while unbound."""
         return None if self._socket is None else self._socket.getsockname()[1]
 
     def open(self) -> Optional[str]:

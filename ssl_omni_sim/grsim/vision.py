@@ -13,7 +13,8 @@ frames, its body twist ``[v, v_n, omega]`` [m/s, m/s, rad/s] in ``base_link``.
   :class:`VisionPacketError`. A packet without a detection (the geometry alone) is no error.
 - :class:`FrameMerger` joins the cameras of one frame (the same ``t_capture`` within
   :data:`CAPTURE_TOLERANCE`): a frame is complete when every camera seen so far has reported,
-  when a later frame starts, or when the bridge's timer expires it (:meth:`VisionTracker.expire`).
+  when a later frame starts, or when the bridge's timer expires it (:meth:`VisionTracker.expire`);
+  the first frame waits for one of the latter two (which cameras there are is not known yet).
   Its pose is the confidence-weighted mean of the cameras' detections (the most confident per
   camera), the heading a circular mean.
 - :func:`body_twist_between` is the exact SE(2) logarithm: the constant body twist that moves
@@ -169,6 +170,8 @@ class FrameMerger:
         self._last_done: Optional[float] = None
         #: Views that came after their frame was published (or a second time from a camera).
         self.late_views = 0
+        # The cameras are learned from the first frame, which waits for the next or expires.
+        self._learned = False
 
     def add(self, view: CameraView, arrival: float) -> List[VisionFrame]:
         """Take one view (``arrival``: wall time [s]); return the frames it completes."""
@@ -190,15 +193,17 @@ class FrameMerger:
             return done
         else:
             done += self.flush()
+            self._learned = self._learned or bool(done)
             self._pending, self._pending_since = [view], arrival
         self._known.add(view.camera_id)
-        if self._known <= {other.camera_id for other in self._pending}:
+        if self._learned and self._known <= {other.camera_id for other in self._pending}:
             done += self.flush()
         return done
 
     def expire(self, now: float) -> List[VisionFrame]:
         """Return the pending frame if it has waited :data:`MERGE_TIMEOUT` since ``now``."""
         if self._pending and now - self._pending_since >= MERGE_TIMEOUT:
+            self._learned = True
             return self.flush()
         return []
 

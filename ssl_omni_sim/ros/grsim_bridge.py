@@ -324,6 +324,7 @@ class GrsimBridgeNode(Node):
         """Stop the robot (zeros for ``grsim.stop_duration``) if it was driven; close."""
         if self._driving or self._stop_until is not None:
             self.stop_robot()
+            self._driving, self._stop_until = False, None
         self._command_socket.close()
         self._vision_socket.close()
         return super().destroy_node()
