@@ -12,6 +12,7 @@ import socket
 import subprocess
 import time
 
+from conftest import REPORT_CONFIG
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, Twist
 from msg_adapters import pose_twist_to_odometry, quaternion_to_yaw
@@ -141,8 +142,9 @@ def drive(executor, peer, fake, seconds, publish) -> None:
 
 def discovered(executor, peer, node) -> bool:
     """Wait until the peer's publishers and the bridge's subscriptions have met."""
+    source = node.get_parameter('grsim.source').value
     return spin_until(executor, lambda: peer.truth.get_subscription_count() > 0 and
-                      peer.cmd_vel.get_subscription_count() > 0 and
+                      (source != 'cmd_vel' or peer.cmd_vel.get_subscription_count() > 0) and
                       node.count_publishers('ground_truth') > 0, timeout=10.0)
 
 
@@ -397,3 +399,13 @@ def test_bad_parameters_exit_2_with_one_line(argument, message):
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f'omni_grsim_bridge: error: {message}')
+
+
+def test_ssl_omni_run_grsim_checks_the_section_first():
+    """``ssl_omni run --grsim`` with a bad grsim.* exits 2 in one line, before any node."""
+    result = subprocess.run([f'{BIN}/ssl_omni', 'run', '--config', REPORT_CONFIG, '--grsim',
+                             '--grsim-address', 'not an address!'],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "parameter 'grsim.address' must be an IPv4 address" in lines[0]

@@ -13,9 +13,13 @@ import json
 import os
 import sys
 import time
+from typing import Optional
 
 from ssl_omni_control.model.schema import ConfigError
 from ssl_omni_sim.cli.args import check_output
+from ssl_omni_sim.grsim.paths import format_path_report
+from ssl_omni_sim.grsim.schema import GRSIM_SCHEMA
+from ssl_omni_sim.ros.grsim_bridge import BridgeInRun
 from ssl_omni_sim.ros.run import run_domain, run_nodes
 from ssl_omni_sim.studies.config import load_config
 from ssl_omni_sim.studies.report import analyse, format_report
@@ -39,28 +43,36 @@ def _command_run(arguments: argparse.Namespace) -> int:
         require_control_steps(scenario, params.controller.rate_hz)
     except ScenarioError as error:
         raise ConfigError('--scenario', str(error)) from None
-    if not arguments.realtime and plant_params.plant.rate_hz != params.controller.rate_hz:
+    if not (arguments.realtime or arguments.grsim) and \
+            plant_params.plant.rate_hz != params.controller.rate_hz:
         # In lockstep the plant takes one step per command.
         raise ConfigError('plant.rate_hz', 'must equal controller.rate_hz '
                           f'({params.controller.rate_hz:g} Hz) in a lockstep run; --realtime '
                           'runs them at different rates', plant_params.plant.rate_hz)
+    bridge = _grsim_bridge(arguments, flat)              # --grsim (issue 14)
+    realtime = arguments.realtime or bridge is not None  # grSim has no lockstep
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     domain = run_domain(arguments.domain_id)
     started = time.monotonic()
     try:
-        record = run_nodes(params, flat, scenario, realtime=arguments.realtime,
-                           plant_flat=plant_flat, record=arguments.record, domain_id=domain)
+        record = run_nodes(params, flat, scenario, realtime=realtime,
+                           plant_flat=plant_flat, record=arguments.record, domain_id=domain,
+                           extra_nodes=bridge)
     except RuntimeError as error:   # the run stalled or lost messages
         print(f'ssl_omni run: error: {error}', file=sys.stderr)
         return 1
     elapsed = time.monotonic() - started
     report = analyse(record, scenario)
+    paths = bridge.node.paths.report() if bridge is not None else None
     if arguments.json:
-        json.dump(report.as_dict(), sys.stdout)
+        json.dump({**report.as_dict(), **({'grsim': paths.as_dict()} if paths else {})},
+                  sys.stdout)
         sys.stdout.write('\n')
     else:
         print(format_report(report))
-        print(f'  ({"real time" if arguments.realtime else "lockstep over DDS"} in ROS '
+        if paths is not None:
+            print(format_path_report(paths))
+        print(f'  ({"real time" if realtime else "lockstep over DDS"} in ROS '
               f'domain {domain}: {elapsed:.1f} s wall for '
               f'{scenario.duration:g} s simulated)')
     if arguments.plot:
@@ -71,6 +83,17 @@ def _command_run(arguments: argparse.Namespace) -> int:
     if arguments.record:
         print(f'  recording: {arguments.record}', file=sys.stderr)
     return 0
+
+
+def _grsim_bridge(arguments: argparse.Namespace, flat) -> Optional[BridgeInRun]:
+    """Return the bridge of ``--grsim`` (its grsim.* checked now), or None without it."""
+    if not arguments.grsim:
+        return None
+    overrides = {name: value for name, value in flat.items() if name.startswith('grsim.')}
+    if arguments.grsim_address is not None:
+        overrides['grsim.address'] = arguments.grsim_address
+    GRSIM_SCHEMA.build(overrides).grsim      # raises ConfigError: one line, exit 2
+    return BridgeInRun(overrides)
 
 
 def add_parser(commands) -> None:
@@ -89,6 +112,11 @@ def add_parser(commands) -> None:
     parser.add_argument('--realtime', action='store_true',
                         help='pace to the wall clock instead of lockstep')
     parser.add_argument('--json', action='store_true', help='print the report as JSON')
+    parser.add_argument('--grsim', action='store_true',
+                        help='also drive a robot in grSim from the plant (omni_grsim_bridge, '
+                        "the config's grsim.*); implies --realtime")
+    parser.add_argument('--grsim-address', metavar='HOST',
+                        help="grSim's host (overrides grsim.address)")
     parser.add_argument('--domain-id', type=_domain_id, metavar='N',
                         help='ROS domain of the run (default: one of its own, so that no '
                         'other node hears it)')

@@ -26,7 +26,7 @@ port: a throttled warning, the datagram dropped. Detections of other robots are 
 
 import math
 import time
-from typing import Optional, Tuple
+from typing import Dict, List, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
@@ -36,6 +36,7 @@ from nav_msgs.msg import Odometry
 import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data, QoSProfile
 from ssl_omni_control.model.schema import OmniParams
 from ssl_omni_control.ros.parameters import clipped, NodeParameters, run_node
@@ -85,10 +86,12 @@ class GrsimBridgeNode(Node):
 
         self.create_subscription(Odometry, 'ground_truth', self._on_truth, INPUT_QOS)
         self.create_subscription(Odometry, 'odom', self._on_odom, INPUT_QOS)
-        if params.use_stamped_cmd_vel:
+        # cmd_vel only as the source: in one process with a publisher of the other type
+        # (ssl_omni run publishes TwistStamped), a subscription of this type cannot exist.
+        if params.source == 'cmd_vel' and params.use_stamped_cmd_vel:
             self.create_subscription(TwistStamped, 'cmd_vel', self._on_cmd_vel_stamped,
                                      INPUT_QOS)
-        else:
+        elif params.source == 'cmd_vel':
             self.create_subscription(Twist, 'cmd_vel', self._on_cmd_vel, INPUT_QOS)
         # Vision is a stream: a lost frame is replaced by the next one.
         self._pose_publisher = self.create_publisher(PoseStamped, 'vision_pose',
@@ -328,6 +331,28 @@ class GrsimBridgeNode(Node):
         self._command_socket.close()
         self._vision_socket.close()
         return super().destroy_node()
+
+
+class BridgeInRun:
+    """
+    The bridge as one more node of ``ssl_omni run --grsim`` (``run_nodes(extra_nodes=...)``).
+
+    Called with the run's context, it builds the bridge with ``overrides`` (dotted names, the
+    ``grsim.*`` of the run's configuration) and keeps it in :attr:`node`, whose
+    :attr:`~GrsimBridgeNode.paths` the report reads after the run.
+    """
+
+    def __init__(self, overrides: Dict[str, object]):
+        """Remember the parameters (see the class)."""
+        # The run's driver publishes its cmd_vel stamped.
+        given = {**overrides, 'grsim.use_stamped_cmd_vel': True}
+        self._overrides = [Parameter(name, value=value) for name, value in given.items()]
+        self.node: Optional[GrsimBridgeNode] = None
+
+    def __call__(self, context) -> List[Node]:
+        """Return the bridge, built in ``context``."""
+        self.node = GrsimBridgeNode(context=context, parameter_overrides=self._overrides)
+        return [self.node]
 
 
 def main(args=None) -> int:

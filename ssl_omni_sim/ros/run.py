@@ -17,7 +17,7 @@ report (:func:`ssl_omni_sim.studies.report.analyse`) is the same as for a headle
 
 import os
 import time
-from typing import Dict, List, Optional
+from typing import Callable, Dict, List, Optional
 
 from geometry_msgs.msg import TwistStamped
 from msg_adapters import (array_to_twist_stamped, float64_multi_array_to_array,
@@ -195,13 +195,15 @@ def run_domain(requested: Optional[int] = None) -> int:
 
 def run_nodes(params: OmniParams, flat: Dict[str, object], scenario: Scenario, *,
               realtime: bool = False, plant_flat: Optional[Dict[str, object]] = None,
-              record: Optional[str] = None, domain_id: Optional[int] = None) -> RunRecord:
+              record: Optional[str] = None, domain_id: Optional[int] = None,
+              extra_nodes: Optional[Callable[[Context], List[Node]]] = None) -> RunRecord:
     """
     Run ``scenario`` with the two nodes over DDS; return the record built from the topics.
 
     ``flat`` is the validated configuration as dotted names (the nodes get it as parameter
     overrides); ``plant_flat`` gives the plant other robot values. The nodes meet in ROS
-    domain :func:`run_domain` (``domain_id``).
+    domain :func:`run_domain` (``domain_id``). ``extra_nodes(context)`` builds more nodes
+    for the same executor (``--grsim``: the bridge), destroyed after the run like the others.
     """
     plant_flat = dict(plant_flat or flat)
     plant_flat['plant.odom_rate_hz'] = plant_flat.get('plant.rate_hz', params.plant.rate_hz)
@@ -222,6 +224,7 @@ def run_nodes(params: OmniParams, flat: Dict[str, object], scenario: Scenario, *
         driver = ScenarioDriver(scenario, params.robot.wheel_count, lockstep=lockstep,
                                 recorder=recorder, context=context)
         nodes = [plant, controller, driver]
+        nodes += extra_nodes(context) if extra_nodes is not None else []
         executor = SingleThreadedExecutor(context=context)
         for node in nodes:
             executor.add_node(node)
