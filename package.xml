@@ -23,6 +23,10 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
+  <!-- The grSim bridge's generated protobuf code needs protobuf 6.31.1 or newer; where the
+       distribution's python3-protobuf is older (Ubuntu 24.04: 3.21), pip install
+       protobuf==6.33.6 (README, "With grSim"). -->
+  <exec_depend>python3-protobuf</exec_depend>
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
