@@ -8,7 +8,7 @@ import sys
 import pytest
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
-EXECUTABLES = ('ssl_omni', 'omni_controller', 'omni_plant')
+EXECUTABLES = ('ssl_omni', 'omni_controller', 'omni_plant', 'omni_grsim_bridge')
 SOURCE_ENTRIES = ('package.xml', 'setup.py', 'setup.cfg', 'resource', 'config',
                   'ssl_omni_control', 'ssl_omni_sim', 'msg_adapters')
 
@@ -61,6 +61,7 @@ def test_package_xml_declares_dependencies():
     assert '<package format="3">' in text
     assert '<build_type>ament_python</build_type>' in text
     for dependency in ('rclpy', 'geometry_msgs', 'nav_msgs', 'sensor_msgs', 'std_msgs',
-                       'diagnostic_msgs', 'python3-numpy', 'python3-scipy', 'python3-yaml'):
+                       'diagnostic_msgs', 'python3-numpy', 'python3-scipy', 'python3-yaml',
+                       'python3-protobuf'):
         assert f'<exec_depend>{dependency}</exec_depend>' in text
     assert '<test_depend>python3-pytest</test_depend>' in text
