@@ -10,6 +10,7 @@ limit of a spin-up on a slippery floor (against FloorModel's traction figures), 
 rigid-body limit (mu -> inf, slip_velocity -> 0, roller_mu = 0 converges to ``rigid_body``).
 """
 
+import dataclasses
 import math
 import warnings
 
@@ -763,6 +764,9 @@ def test_the_run_report_counts_slip_and_odom_drift():
     assert max(rigid.peak_slip) == 0.0 and rigid.odom_drift == 0.0
     assert 'slip per wheel' in format_report(report)
     assert 'slip per wheel' not in format_report(rigid)
+    # Over DDS a no-slip plant's slip is round-off, r (omega - M M+ omega): no floor lines.
+    round_off = dataclasses.replace(rigid, peak_slip=(3e-13,) * 4, peak_odom_drift=1e-14)
+    assert 'slip per wheel' not in format_report(round_off)
 
 
 @pytest.mark.parametrize('layout', ['report', 'asymmetric'])

@@ -32,6 +32,9 @@ SETTLING_BAND = 0.02
 #: within 1e-4 of mu N_i (tanh 5), the floor gives no more, and asking more only spins the
 #: wheel (the controller's slip flag uses the same factor).
 SLIDING_FACTOR = 5.0
+#: Slip [m/s] and drift [m] below this are round-off (over DDS a no-slip plant's slip is
+#: r (omega - M M+ omega), about 1e-13): the report prints the floor's lines only above it.
+ROUND_OFF_SLIP = 1e-9
 
 
 @dataclass(frozen=True)
@@ -207,7 +210,7 @@ def format_report(report: RunReport) -> str:
               f'{report.null_space_peak:.3g} rad/s',
               f'  final pose against the commanded path: {report.final_position_error:.4f} m, '
               f'{report.final_heading_error:.4f} rad']
-    if max(report.peak_slip) > 0.0 or report.peak_odom_drift > 0.0:
+    if max(report.peak_slip) > ROUND_OFF_SLIP or report.peak_odom_drift > ROUND_OFF_SLIP:
         peaks = ', '.join(f'{x:.3f}' for x in report.peak_slip)
         rms = ', '.join(f'{x:.3f}' for x in report.rms_slip)
         lines += [f'  slip per wheel [m/s]: peak {peaks}; RMS {rms}',
