@@ -10,6 +10,8 @@ robot that translates at 1 m/s in odom while spinning keeps a constant world-fra
 import math
 
 from conftest import make_params
+from ssl_omni_control.control.controller import OmniController
+from ssl_omni_control.model.dynamics import OmniModel, velocity_product_body
 import numpy as np
 import pytest
 from ssl_omni_sim.studies.lockstep import run_lockstep
@@ -172,6 +174,37 @@ def test_an_arc_is_shaped_to_what_the_floor_carries_across_it():
     assert abs(omega) * math.hypot(v, v_n) == pytest.approx(0.8 * floor, rel=1e-9)
     assert v == pytest.approx(0.0, abs=1e-9) and omega / v_n == pytest.approx(2.0, rel=1e-9)
     np.testing.assert_allclose(record.twist[-100:], record.reference[-100:], atol=0.01)
+
+
+@pytest.mark.parametrize('mode', ['lqr', 'siso'])
+def test_the_velocity_product_feedforward_leaves_the_integrators_nothing(mode):
+    """
+    On an arc the rigid body needs (B_eq omega + r (M+)ᵀ c(v)) / k_j; the feedforward gives it.
+
+    A steady arc with the CM off centre on the rigid_body plant: the closed loop settles on the
+    currents of that closed form (eq. 21 with the velocity product of MODEL_NOTES E3), in
+    range(M), either way; with controller.feedforward_velocity_product the integrators then hold round-off,
+    without it they carry the velocity product.
+    """
+    held = {}
+    for on in (False, True):
+        params = _params('report', **{'plant.model': 'rigid_body', 'controller.mode': mode,
+                                      'robot.com_offset': [0.01, -0.005],
+                                      'controller.feedforward_velocity_product': on})
+        controller = OmniController(params)
+        record = run_lockstep(params, Scenario('arc', (0.0,), ((0.5, 0.2, 2.0),), 2.0),
+                              controller=controller)
+        model = OmniModel(params)
+        twist = record.reference[-1]
+        speeds = model.M @ twist / model.wheel_radius
+        needed = (model.B_eq * speeds + model.wheel_radius * model.M_pinv.T
+                  @ velocity_product_body(twist, params.robot.mass, params.robot.com_offset)
+                  ) / model.k_j
+        # In range(M): a SISO loop leaves the wheels-fighting mode's currents alone (P2).
+        moving = np.eye(model.wheel_count) - model.null_projector
+        np.testing.assert_allclose(moving @ record.currents[-1], needed, atol=1e-9)
+        held[on] = float(np.max(np.abs(controller.integral)))
+    assert held[True] < 1e-12 < 1e-3 < held[False]
 
 
 def test_voltage_limit_caps_the_reference():

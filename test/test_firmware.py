@@ -622,17 +622,24 @@ def test_full_scale_bound_is_finite_and_documented():
     assert set(full_scale_peaks(law, scale_law(law, 'q15'))) >= {'speed', 'integrator'}
 
 
-def test_a_design_with_dry_friction_feedforward_is_refused(tmp_path, capsys):
-    """The export has no dry-friction feedforward: such a config stops with one line, exit 2."""
+@pytest.mark.parametrize('section, name, value, message', [
+    ('motor', 'coulomb_friction', 0.002, 'dry-friction feedforward'),
+    ('controller', 'traction_allocation', True, 'no torque vectoring'),
+    ('controller', 'feedforward_velocity_product', True, 'velocity-product feedforward'),
+])
+def test_a_feedforward_the_export_lacks_is_refused(tmp_path, capsys, section, name, value,
+                                                  message):
+    """Dry friction, vectoring, velocity product: not exported; one line, exit 2."""
     import yaml
 
     from conftest import REPORT_CONFIG
     from ssl_omni_sim.cli.main import main
 
     document = yaml.safe_load(open(REPORT_CONFIG, encoding='utf-8'))
-    document['/**']['ros__parameters']['motor']['coulomb_friction'] = 0.002
-    config = tmp_path / 'dry.yaml'
+    document['/**']['ros__parameters'].setdefault(section, {})[name] = value
+    config = tmp_path / 'unexported.yaml'
     config.write_text(yaml.safe_dump(document), encoding='utf-8')
     assert main(['firmware', '--config', str(config), '--out', str(tmp_path)]) == 2
     error = capsys.readouterr().err.strip().splitlines()
-    assert len(error) == 1 and 'dry-friction feedforward' in error[0], error
+    assert len(error) == 1 and message in error[0] and name in error[0], error
+    assert not list(tmp_path.glob('*.c'))

@@ -10,7 +10,9 @@ and the tests. Each control step:
 3. adds to the feedback law of :mod:`ssl_omni_control.control.loop` the feedforward currents
    eq. (21) needs for the reference's speed and acceleration,
    j_ff = (H_j ω'_ref + C_j ω_ref) / k_j, which lie in range(M) like the reference itself
-   (MODEL_NOTES P2); with ``controller.traction_allocation`` and four or more wheels, the
+   (MODEL_NOTES P2), with ``controller.feedforward_velocity_product`` plus the currents of
+   the velocity product r (M⁺)ᵀ c(v_ref) that eq. (21) leaves out (MODEL_NOTES E3); with
+   ``controller.traction_allocation`` and four or more wheels, the
    feedforward's floor forces are then shifted in null(Mᵀ) toward the loaded wheels
    (:meth:`~ssl_omni_control.model.floor.FloorModel.free_shift`): the same motion with every
    wheel's force as far within mu N_i as the split allows ("torque vectoring"). Only a plant
@@ -313,6 +315,12 @@ class OmniController:
         if controller.feedforward and controller.traction_allocation and self._count > 3:
             floor = setup.limits.floor or FloorModel(self.model)
             self._vectoring = (floor, self.model.wheel_radius / self.model.k_j)
+        # The velocity product c(v_ref) of MODEL_NOTES E3 (controller.feedforward_velocity_
+        # product): wheel torques r (M+)ᵀ c, in amperes (k_j, eq. 21).
+        self._product_gain = None
+        if controller.feedforward and controller.feedforward_velocity_product:
+            self._product_gain = (self.model.wheel_radius / self.model.k_j
+                                  * np.asarray(self.model.M_pinv).T)
         self._setup = setup
 
     @property
@@ -514,6 +522,11 @@ class OmniController:
                                                / COULOMB_FEEDFORWARD_SPEED)
             product[:self._count] += dry
             product[2 * self._count:] += dry
+        if self._product_gain is not None:
+            product_currents = self._product_gain @ np.array(
+                self._shaper.velocity_product(tuple(reference.twist.tolist())))
+            product[:self._count] += product_currents
+            product[2 * self._count:] += product_currents
         if self._vectoring is not None:
             floor, amperes_per_newton = self._vectoring
             shift = amperes_per_newton * floor.free_shift(

@@ -259,9 +259,9 @@ class ReferenceShaper:
         """
         return tuple(a * rate[0] + b * rate[1] + c * rate[2] + product
                      for (a, b, c), product in zip(self._inertia_rows,
-                                                   self._velocity_product(twist)))
+                                                   self.velocity_product(twist)))
 
-    def _velocity_product(self, twist: Twist) -> Tuple[float, float, float]:
+    def velocity_product(self, twist: Twist) -> Tuple[float, float, float]:
         """Return c(v_r) of MODEL_NOTES E3 in floats (as ``velocity_product_body``)."""
         v, v_n, omega = twist
         x_cm, y_cm = self._com_offset

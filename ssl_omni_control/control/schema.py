@@ -32,6 +32,11 @@ CONTROLLER_SPECS: Tuple[ParamSpec, ...] = (
          'Fraction of the supply voltage the wheel-speed limit may use.', EFFICIENCY),
     spec('controller.feedforward', BOOL, True, '',
          'Add the currents that eq. (21) needs for the reference.'),
+    spec('controller.feedforward_velocity_product', BOOL, False, '',
+         'Add to the feedforward the currents of the velocity-product term c(v_ref) '
+         '(MODEL_NOTES E3), which eq. (21) leaves out: a robot that drives while it spins '
+         'needs them (rigid_body and traction plants, a real robot); the seed plant, which '
+         'is eq. (21), does not.'),
     spec('controller.traction_limit', BOOL, True, '',
          'Keep the reference acceleration within what the floor carries (floor.mu, load '
          'transfer with floor.cm_height), scaled as a whole so its direction is kept.'),
@@ -140,6 +145,7 @@ class ControllerParams:
     publish_reference: bool
     lockstep: bool
     traction_limit: bool = True
+    feedforward_velocity_product: bool = False
     traction_margin: float = 0.9
     traction_allocation: bool = False
 

@@ -175,14 +175,23 @@ def firmware_law(setup: ControllerSetup, model: OmniModel) -> FirmwareLaw:
     ValueError
         If the error map is neither the identity nor U Uᵀ, or the reduced form does not
         reproduce the controller's K_p E and K_i on range(E) (a design this export does not
-        know), or the feedforward has dry friction (not exported).
+        know), or the feedforward has dry friction, torque vectoring or the velocity
+        product (not exported).
 
     """
     gains, params = setup.gains, setup.params
-    if params.controller.feedforward and coulomb_torque(params.motor, params.wheel) > 0.0:
+    controller = params.controller
+    if controller.feedforward and coulomb_torque(params.motor, params.wheel) > 0.0:
         raise ValueError('motor.coulomb_friction, wheel.coulomb_friction: the firmware export '
                          'has no dry-friction feedforward yet; set both to 0 (or '
                          'controller.feedforward: false) to export')
+    if controller.feedforward and controller.traction_allocation and model.wheel_count > 3:
+        raise ValueError('controller.traction_allocation: the firmware export has no torque '
+                         'vectoring (its feedforward needs the loads, a step of the floor '
+                         'model); set it to false to export')
+    if controller.feedforward and controller.feedforward_velocity_product:
+        raise ValueError('controller.feedforward_velocity_product: the firmware export has no '
+                         'velocity-product feedforward yet; set it to false to export')
     count = model.wheel_count
     error_map = np.asarray(gains.error_map)
     if _is_identity(error_map):
