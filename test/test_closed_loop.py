@@ -10,10 +10,10 @@ robot that translates at 1 m/s in odom while spinning keeps a constant world-fra
 import math
 
 from conftest import make_params
-from ssl_omni_control.control.controller import OmniController
-from ssl_omni_control.model.dynamics import OmniModel, velocity_product_body
 import numpy as np
 import pytest
+from ssl_omni_control.control.controller import OmniController
+from ssl_omni_control.model.dynamics import OmniModel, velocity_product_body
 from ssl_omni_sim.studies.lockstep import run_lockstep
 from ssl_omni_sim.studies.report import analyse
 from ssl_omni_sim.studies.scenarios import get_scenario, Scenario
@@ -183,8 +183,8 @@ def test_the_velocity_product_feedforward_leaves_the_integrators_nothing(mode):
 
     A steady arc with the CM off centre on the rigid_body plant: the closed loop settles on the
     currents of that closed form (eq. 21 with the velocity product of MODEL_NOTES E3), in
-    range(M), either way; with controller.feedforward_velocity_product the integrators then hold round-off,
-    without it they carry the velocity product.
+    range(M), either way; with controller.feedforward_velocity_product the integrators then
+    hold round-off, without it they carry the velocity product.
     """
     held = {}
     for on in (False, True):

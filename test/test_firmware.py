@@ -628,7 +628,7 @@ def test_full_scale_bound_is_finite_and_documented():
     ('controller', 'feedforward_velocity_product', True, 'velocity-product feedforward'),
 ])
 def test_a_feedforward_the_export_lacks_is_refused(tmp_path, capsys, section, name, value,
-                                                  message):
+                                                   message):
     """Dry friction, vectoring, velocity product: not exported; one line, exit 2."""
     import yaml
 
