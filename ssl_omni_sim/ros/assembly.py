@@ -77,11 +77,14 @@ def assemble_record(heard: HeardTopics, params: OmniParams, scenario: Scenario, 
     # rate whose period is no whole number of nanoseconds drift apart.
     stamps = [stamp_ns(seconds_to_time(k * period)) for k in range(steps + 1)]
     if exact:
-        missing = [s for s in stamps[1:] if s not in heard.odometry or s not in heard.states
-                   or s not in heard.ground_truth]
-        if missing or len(heard.currents) < steps:
-            raise RuntimeError(f'the run lost messages: {len(missing)} states, '
-                               f'{steps - len(heard.currents)} current commands')
+        lost = {name: sum(stamp not in stamped for stamp in stamps[1:])
+                for name, stamped in (('wheel_states', heard.states),
+                                      ('odom', heard.odometry),
+                                      ('ground_truth', heard.ground_truth))}
+        lost['wheel_current_commands'] = max(0, steps - len(heard.currents))
+        if any(lost.values()):
+            raise RuntimeError('the run lost messages: ' + ', '.join(
+                f'{count} {name}' for name, count in lost.items() if count))
     count = params.robot.wheel_count
     zero_state = (np.zeros(count), np.zeros(count), np.zeros(count))
     states = latest_at(heard.states, stamps[1:], zero_state)

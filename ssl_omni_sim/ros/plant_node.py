@@ -53,6 +53,9 @@ from std_srvs.srv import Trigger
 COMMAND_QOS = QoSProfile(depth=10)
 #: /clock as the ROS 2 time source expects it: reliable, keep the last.
 CLOCK_QOS = QoSProfile(depth=1)
+#: odom and ground_truth keep 100 samples for a reader that lags (reliable, keep-last: at a
+#: depth of 10 a loaded lockstep run of 20 s once lost 5 of its 20 000 ground_truth samples).
+ODOM_QOS = QoSProfile(depth=100)
 WARN_THROTTLE = 1.0
 #: At most this many steps per wall-clock tick when catching up after a stall.
 MAX_CATCH_UP_STEPS = 20
@@ -95,9 +98,9 @@ class OmniPlantNode(Node):
         self._states_publisher = self.create_publisher(
             JointState, 'wheel_states',
             COMMAND_QOS if self._lockstep else qos_profile_sensor_data)
-        self._odom_publisher = self.create_publisher(Odometry, 'odom', 10)
+        self._odom_publisher = self.create_publisher(Odometry, 'odom', ODOM_QOS)
         # The same QoS as odom: a recorder or an evaluation tool pairs them by stamp.
-        self._truth_publisher = self.create_publisher(Odometry, 'ground_truth', 10)
+        self._truth_publisher = self.create_publisher(Odometry, 'ground_truth', ODOM_QOS)
         self._diagnostics_publisher = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
         self._floor = FloorWindow(params.robot.wheel_count, params.floor.slip_velocity)
         self._clock_publisher = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
