@@ -4,9 +4,11 @@
 Reads ``--wheel-states-topic`` (sensor_msgs/JointState: velocity [rad/s], effort = applied
 current [A]) of a recording as ``ssl_omni run --record`` or ``ros2 bag record -s mcap``
 writes it, fits eq. (21) with the velocity-product term and dry friction
-(:mod:`ssl_omni_sim.studies.identify`), prints the estimates with their 95 % intervals, the
-fit and a validation on the last 30 % (or one JSON object), and writes the params file
-(``--out``) and the plot (``--plot``). Bad input: exit code 2 and one line.
+(:mod:`ssl_omni_sim.studies.identify`) and, with ``--ground-truth-topic`` (nav_msgs/Odometry)
+in the recording and wheels that slid, ``floor.mu`` (:mod:`.identify_floor`); prints the
+estimates with their 95 % intervals, the fit and a validation on the last 30 % (or one JSON
+object), and writes the params file (``--out``) and the plot (``--plot``). Bad input: exit
+code 2 and one line.
 """
 
 import argparse
@@ -37,7 +39,7 @@ def _command_identify(arguments: argparse.Namespace) -> int:
     _, params = load_config(arguments.config, node_name='omni_controller')
     names = _joint_names(arguments, params.robot.wheel_count)
     recording = read_mcap(arguments.recording, topic=arguments.wheel_states_topic,
-                          joint_names=names)
+                          joint_names=names, truth_topic=arguments.ground_truth_topic or None)
     result = identify(params, recording, estimator=arguments.estimator)
     if arguments.out:
         with open(arguments.out, 'w', encoding='utf-8') as stream:
@@ -72,6 +74,10 @@ def add_parser(commands) -> None:
     parser.add_argument('--json', action='store_true', help='print one JSON object')
     parser.add_argument('--wheel-states-topic', default='/wheel_states', metavar='TOPIC',
                         help='sensor_msgs/JointState topic (default /wheel_states)')
+    parser.add_argument('--ground-truth-topic', default='/ground_truth', metavar='TOPIC',
+                        help="nav_msgs/Odometry of the body's true twist in base_link, used "
+                             'when the recording has it: the slip, floor.mu, and the samples '
+                             "eq. (21) leaves out (default /ground_truth; '' ignores it)")
     parser.add_argument('--joint-names', nargs='+', metavar='NAME',
                         help='joint names in wheel order (default wheel_1 .. wheel_n)')
     parser.add_argument('--estimator', choices=ESTIMATORS, default='auto',

@@ -18,7 +18,10 @@ the intervals of a window (:data:`DEFAULT_WINDOW`) is the filter: the speed diff
 telescope, so the noise enters only at the window's two ends. The intervals in which a
 wheel speed crosses the band ``|omega| < BAND_FACTOR c_s`` of the regularised friction are
 left out of that wheel's equations (the tanh is not smooth enough there to integrate from
-samples). Full derivation, the choice of method and what is not separable: docs/identification.md.
+samples). With ground truth in the recording, the intervals where a wheel slides are left
+out (the equation assumes no slip) and ``floor.mu`` is fitted on them
+(:mod:`~ssl_omni_sim.studies.identify_floor`). Full derivation, the choice of method and what
+is not separable: docs/identification.md.
 
 k_j = N eta K comes from the configuration: currents and speeds alone cannot tell k_j from
 the scale of every other parameter (the equation divided by any number holds as well).
@@ -32,6 +35,8 @@ import numpy as np
 from ssl_omni_control.model.dynamics import coulomb_torque, OmniModel
 from ssl_omni_control.model.schema import OmniParams
 from ssl_omni_sim.plant.omni_plant import OmniPlant
+from ssl_omni_sim.studies.identify_floor import (EXCLUDE_FACTOR, fit_floor, FloorFit,
+                                                 slipping_samples)
 from ssl_omni_sim.studies.recordings import WheelRecording
 
 #: The linear parameters theta, in order, with their units.
@@ -197,8 +202,14 @@ class WindowEquations:
 
 
 def window_equations(geometry: Geometry, recording: WheelRecording, window: float,
-                     theta: Optional[np.ndarray] = None) -> WindowEquations:
-    """Return the valid window equations of every segment of ``recording``."""
+                     theta: Optional[np.ndarray] = None,
+                     excluded: Optional[np.ndarray] = None) -> WindowEquations:
+    """
+    Return the valid window equations of every segment of ``recording``.
+
+    ``excluded`` (k,) bool: samples where the wheels slip (ground truth); an interval with
+    an excluded end gives no equation for any wheel, so its windows drop out.
+    """
     length = max(1, int(round(window / recording.period)))
     rows, impulses, windows, wheels = [], [], [], []
     offset = 0
@@ -206,6 +217,9 @@ def window_equations(geometry: Geometry, recording: WheelRecording, window: floa
         regressor, impulse, valid = interval_equations(
             geometry, recording.speeds[start:stop], recording.currents[start:stop],
             recording.period, theta)
+        if excluded is not None:
+            sliding = excluded[start:stop]
+            valid = valid & ~(sliding[:-1] | sliding[1:])[:, np.newaxis]
         full = (len(impulse) // length) * length
         if full == 0:
             continue
@@ -369,6 +383,8 @@ class Identification:
     notes: Tuple[str, ...] = ()
     held_out: Optional[Tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default=None,
                                                                           repr=False)
+    #: The fit of floor.mu (:mod:`~ssl_omni_sim.studies.identify_floor`).
+    floor: Optional[FloorFit] = None
 
 
 def _prior(params: OmniParams) -> Tuple[np.ndarray, np.ndarray]:
@@ -388,9 +404,12 @@ def _prior(params: OmniParams) -> Tuple[np.ndarray, np.ndarray]:
 
 def fit_linear(geometry: Geometry, recording: WheelRecording, prior: np.ndarray,
                scale: np.ndarray, *, window: float = DEFAULT_WINDOW,
-               instrumental: bool = False) -> Tuple[LinearFit, LinearFit]:
+               instrumental: bool = False, excluded: Optional[np.ndarray] = None
+               ) -> Tuple[LinearFit, LinearFit]:
     """
     Fit theta, holding at the prior what the data do not determine; see the module.
+
+    ``excluded``: samples left out where the wheels slip (:func:`window_equations`).
 
     Returns the final fit and the first, with every parameter free (what the data say of
     the held ones).
@@ -407,12 +426,14 @@ def fit_linear(geometry: Geometry, recording: WheelRecording, prior: np.ndarray,
     for _ in range(len(prior)):
         fit = None
         for _ in range(PASSES):
-            equations = window_equations(geometry, recording, window, theta)
+            equations = window_equations(geometry, recording, window, theta, excluded)
             if len(equations.impulse) < 4 * int(free.sum()):
+                slipping = ('' if excluded is None or not excluded.any() else
+                            f', {int(excluded.sum())} samples left out where the wheels slip')
                 raise IdentificationError(
                     f'{recording.name}: {len(equations.impulse)} usable window equations '
-                    f'(wheel speeds outside +-{BAND_FACTOR * geometry.coulomb_speed:g} rad/s); '
-                    'the recording needs more motion')
+                    f'(wheel speeds outside +-{BAND_FACTOR * geometry.coulomb_speed:g} rad/s'
+                    f'{slipping}); the recording needs more motion')
             fit = solve(equations, prior, scale, free, instrumental=instrumental)
             theta = fit.theta if fit.theta[4] > 0.0 else None
         first = first or fit
@@ -601,10 +622,12 @@ def identify(params: OmniParams, recording: WheelRecording, *,
     fitted, held_out = recording.split(fit_fraction) if validate else (recording, None)
     if not fitted.segments:
         raise IdentificationError(f'{recording.name}: no gap-free part to fit')
-    fit, first = fit_linear(geometry, fitted, prior, scale, window=window)
+    # Eq. (21) holds only without slip: where the ground truth shows it, those samples out.
+    excluded = slipping_samples(params, fitted)
+    fit, first = fit_linear(geometry, fitted, prior, scale, window=window, excluded=excluded)
     # Does the noise of the speeds bias least squares? Instrumental variables on the same
     # equations tell (Hausman); if it does, the instrumental-variable fit is the estimate.
-    final = window_equations(geometry, fitted, window, fit.theta)
+    final = window_equations(geometry, fitted, window, fit.theta, excluded)
     p_value = hausman_test(solve(final, prior, scale, fit.free),
                            solve(final, prior, scale, fit.free, instrumental=True))
     if estimator not in ESTIMATORS:
@@ -614,7 +637,7 @@ def identify(params: OmniParams, recording: WheelRecording, *,
     estimator = 'least squares'
     if instrumental:
         fit, first = fit_linear(geometry, fitted, prior, scale, window=window,
-                                instrumental=True)
+                                instrumental=True, excluded=excluded)
         estimator = 'instrumental variables'
     theta, covariance = fit.theta, fit.covariance
     values, value_covariance, _ = _derived(theta, covariance, params)
@@ -657,8 +680,21 @@ def identify(params: OmniParams, recording: WheelRecording, *,
             float((first_std if held else theta_std)[index]), float(prior[index]),
             not held, 'held at the config (see the wheel value)' if held else '')
     new_params, notes = identified_params(params, values, usable)
+    # floor.mu on the whole recording (sliding is rare), with the wheel equivalents above.
+    floor = fit_floor(new_params, theta, covariance, recording, window=window,
+                      current_gain=geometry.current_gain,
+                      coulomb_speed=geometry.coulomb_speed)
+    parameters['floor.mu'] = Estimate('floor.mu', '1', floor.estimate, floor.std_error,
+                                      float(params.floor.mu), floor.identifiable,
+                                      floor.reason)
+    relative['floor.mu'] = floor.relative_std_error
+    if floor.identifiable:
+        new_params = new_params.replace(floor=replace(new_params.floor, mu=floor.estimate))
     fit_report = _fit_report(fit, geometry, fitted, window)
-    fit_report.update(estimator=estimator, hausman_p_value=p_value)
+    fit_report.update(estimator=estimator, hausman_p_value=p_value,
+                      ground_truth=recording.true_twist is not None,
+                      slip_excluded_samples=0 if excluded is None else int(excluded.sum()),
+                      slip_exclusion_m_s=EXCLUDE_FACTOR * params.floor.slip_velocity)
     plant_params = simulation_params(params, theta, recording.period)
     validation, predicted = {}, None
     if validate and held_out is not None and held_out.segments:
@@ -680,7 +716,8 @@ def identify(params: OmniParams, recording: WheelRecording, *,
         condition=fit_report['condition_number'],
         fit=fit_report, validation=validation, params=new_params,
         simulation_params=plant_params, notes=tuple(notes),
-        held_out=None if predicted is None else (held_out.time, held_out.speeds, predicted))
+        held_out=None if predicted is None else (held_out.time, held_out.speeds, predicted),
+        floor=floor)
 
 
 def _fit_report(fit: LinearFit, geometry: Geometry, recording: WheelRecording,

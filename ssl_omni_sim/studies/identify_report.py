@@ -31,11 +31,12 @@ def identification_json(result: Identification) -> Dict[str, Any]:
     for name, estimate in {**result.parameters, **result.derived}.items():
         low, high = estimate.ci95
         parameters[name] = {
-            'estimate': estimate.estimate, 'ci95': [low, high],
+            'estimate': _json_number(estimate.estimate),
+            'ci95': [_json_number(low), _json_number(high)],
             'relative_std_error': _json_number(result.relative_errors.get(
                 name, estimate.std_error / abs(estimate.estimate)
                 if estimate.estimate else math.inf)),
-            'std_error': estimate.std_error, 'unit': estimate.unit,
+            'std_error': _json_number(estimate.std_error), 'unit': estimate.unit,
             'identifiable': estimate.identifiable, 'config_value': estimate.prior,
         }
         if estimate.reason:
@@ -44,12 +45,12 @@ def identification_json(result: Identification) -> Dict[str, Any]:
            for key, value in result.fit.items()}
     return {'recording': result.recording, 'parameters': parameters, 'fit': fit,
             'validation': result.validation, 'not_separable': NOT_SEPARABLE,
-            'floor.mu': 'not identified (needs slip and a ground-truth topic; not implemented)',
+            'floor': result.floor.as_dict() if result.floor is not None else {},
             'notes': list(result.notes)}
 
 
 def _format_value(value: float) -> str:
-    return f'{value:.5g}'
+    return f'{value:.5g}' if math.isfinite(value) else '-'
 
 
 def format_identification(result: Identification) -> str:
@@ -65,10 +66,11 @@ def format_identification(result: Identification) -> str:
             relative = (estimate.std_error / abs(estimate.estimate) if estimate.estimate
                         else math.inf)
         flag = 'yes' if estimate.identifiable else 'NO: ' + estimate.reason
+        relative_text = f'{relative:9.2e}' if math.isfinite(relative) else f'{"-":>9s}'
         lines.append(f'  {name:24s} {_format_value(estimate.estimate):>12s} '
                      f'[{_format_value(low):>11s}, {_format_value(high):>11s}] '
-                     f'{relative:9.2e} {_format_value(estimate.prior):>11s}  {flag}')
-        if name == 'wheel.coulomb_friction':
+                     f'{relative_text} {_format_value(estimate.prior):>11s}  {flag}')
+        if name == 'floor.mu':
             lines.append('  combined quantities at the wheel (what the equation holds):')
     fit = result.fit
     lines.append(f'  estimator: {fit["estimator"]} (Hausman test of least squares against '
@@ -91,10 +93,32 @@ def format_identification(result: Identification) -> str:
                      + f'); fraction explained {validation["fraction_explained"]:.5f}'
                      + (' (diverged)' if validation['diverged'] else ''))
     lines.append(f'  not separable: {NOT_SEPARABLE}.')
-    lines.append('  floor.mu: not identified (needs slip and ground truth; not implemented).')
+    lines.extend(_slip_lines(result))
     for note in result.notes:
         lines.append(f'  note: {note}')
     return '\n'.join(lines)
+
+
+def _slip_lines(result: Identification) -> List[str]:
+    """Return what the ground truth did: the samples eq. (21) left out, mu's equations."""
+    fit, floor = result.fit, result.floor
+    if not fit.get('ground_truth'):
+        return ['  no ground truth: the slip is not known, eq. (21) is fitted on every sample '
+                '(wrong where the wheels slid) and floor.mu is not identifiable.']
+    lines = [f'  slip (ground truth): eq. (21) fitted without the {fit["slip_excluded_samples"]}'
+             f' samples where a wheel\'s |s| > {fit["slip_exclusion_m_s"]:g} m/s (it assumes '
+             'no slip)']
+    if floor is not None:
+        if floor.sliding_intervals:
+            rms = f'{floor.residual_rms_force:.3g}'
+            lines.append(f'       floor.mu from {floor.sliding_intervals} sliding intervals '
+                         f'(|s| > {floor.sliding_threshold:g} m/s, largest '
+                         f'{floor.max_slip:.3g}) in {floor.equations} window equations, '
+                         f'floor.slip_velocity {floor.slip_velocity:g} m/s from the config, '
+                         f'residual RMS {rms} N')
+        else:
+            lines.append(f'       largest |s| {floor.max_slip:.3g} m/s: no wheel slid')
+    return lines
 
 
 def _yaml_float(value: float) -> str:
@@ -138,6 +162,8 @@ def identified_flat(result: Identification) -> Dict[str, Any]:
         'motor.coulomb_friction': motor.coulomb_friction,
         'wheel.inertia': wheel.inertia, 'wheel.viscous_friction': wheel.viscous_friction,
         'wheel.coulomb_friction': wheel.coulomb_friction,
+        **({'floor.mu': params.floor.mu} if result.floor is not None
+           and result.floor.identifiable else {}),
     }
 
 
@@ -168,7 +194,10 @@ def params_file_text(result: Identification, config_path: str) -> str:
              f'{config_path};',
              '# each identified value is commented with the recording and its 95 % interval.']
     lines += ['# ' + line for line in textwrap.wrap(NOT_SEPARABLE + '.', 90)]
-    lines.append('# floor.mu: not identified.')
+    mu = result.parameters.get('floor.mu')
+    if mu is not None and not mu.identifiable:
+        lines += ['# ' + line for line in textwrap.wrap(
+            f'floor.mu: not identifiable ({mu.reason}).', 90)]
     if blocks:
         lines.append(f'# The node blocks of the config ({", ".join(blocks)}) are not copied.')
     lines += ['/**:', '  ros__parameters:']

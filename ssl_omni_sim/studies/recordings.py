@@ -6,7 +6,10 @@ wheel speeds ``speeds[k]`` [rad/s] and ``currents[k]`` [A], the current applied 
 interval that ends at ``time[k]`` (what ``omni_plant`` publishes as ``effort``: the mean over
 its step). Samples are sorted by stamp, a stamp heard twice is kept once (the first), and the
 recording is cut into :attr:`WheelRecording.segments` wherever a sample is missing, so a
-robot's bag with duplicates and gaps reads as well as a lockstep recording.
+robot's bag with duplicates and gaps reads as well as a lockstep recording. When the
+recording has a ground-truth topic (nav_msgs/Odometry, ``ground_truth`` of ``ssl_omni run``),
+the body's true twist in ``base_link`` is interpolated onto the wheel samples'
+stamps (:attr:`WheelRecording.true_twist`): what the floor's identification needs.
 
 The MCAP reader decodes the ROS 2 message encoding (CDR, ``ros2msg`` schemas) with
 ``mcap-ros2-support``: no rclpy, as ``ssl_omni run --record`` and ``ros2 bag record -s mcap``
@@ -55,6 +58,10 @@ class WheelRecording:
         Index ranges with no sample missing (``stop`` exclusive).
     duplicates : int
         Samples dropped because their stamp was heard already.
+    true_twist : ndarray, shape (k, 3), or None
+        The body's true twist ``[v, v_n, omega]`` in base_link [m/s, m/s, rad/s] at each
+        sample (ground truth), NaN rows where none was heard near the stamp; None when the
+        recording has no ground truth.
 
     """
 
@@ -65,6 +72,7 @@ class WheelRecording:
     period: float
     segments: Tuple[Tuple[int, int], ...]
     duplicates: int = 0
+    true_twist: Optional[np.ndarray] = None
 
     @property
     def wheel_count(self) -> int:
@@ -84,14 +92,19 @@ class WheelRecording:
     def _part(self, start: int, stop: int) -> 'WheelRecording':
         segments = tuple((max(a, start) - start, min(b, stop) - start)
                          for a, b in self.segments if min(b, stop) - max(a, start) > 1)
+        truth = None if self.true_twist is None else self.true_twist[start:stop]
         return WheelRecording(self.name, self.time[start:stop], self.speeds[start:stop],
-                              self.currents[start:stop], self.period, segments)
+                              self.currents[start:stop], self.period, segments,
+                              true_twist=truth)
 
 
-def recording_from_samples(name: str, time: Sequence[float], speeds, currents
-                           ) -> WheelRecording:
+def recording_from_samples(name: str, time: Sequence[float], speeds, currents,
+                           true_twist=None) -> WheelRecording:
     """
     Return the :class:`WheelRecording` of raw samples in any order, with duplicates.
+
+    ``true_twist`` (k, 3), optional: the body's true twist at each sample (NaN rows: not
+    known there), sorted and deduplicated with the samples.
 
     Raises
     ------
@@ -106,6 +119,9 @@ def recording_from_samples(name: str, time: Sequence[float], speeds, currents
     if speeds.ndim != 2 or currents.shape != speeds.shape or time.shape != speeds.shape[:1]:
         raise RecordingError(f'{name}: wheel speeds {speeds.shape}, currents {currents.shape} '
                              f'and stamps {time.shape} do not agree')
+    truth = None if true_twist is None else np.asarray(true_twist, dtype=float)
+    if truth is not None and truth.shape != (len(time), 3):
+        raise RecordingError(f'{name}: true twists {truth.shape} for {len(time)} samples')
     for label, values in (('stamps', time), ('wheel speeds (velocity)', speeds),
                           ('applied currents (effort)', currents)):
         if not np.all(np.isfinite(values)):
@@ -116,6 +132,8 @@ def recording_from_samples(name: str, time: Sequence[float], speeds, currents
     keep = np.concatenate(([True], np.diff(time) > 0.0))
     duplicates = int(np.count_nonzero(~keep))
     time, speeds, currents = time[keep], speeds[keep], currents[keep]
+    if truth is not None:
+        truth = truth[order][keep]
     if len(time) < MIN_SAMPLES:
         raise RecordingError(f'{name}: {len(time)} distinct samples, at least {MIN_SAMPLES} '
                              'are needed')
@@ -124,17 +142,59 @@ def recording_from_samples(name: str, time: Sequence[float], speeds, currents
     cuts = np.flatnonzero(steps > GAP_FACTOR * period) + 1
     bounds = np.concatenate(([0], cuts, [len(time)]))
     segments = tuple((int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b - a > 1)
-    return WheelRecording(name, time, speeds, currents, period, segments, duplicates)
+    return WheelRecording(name, time, speeds, currents, period, segments, duplicates, truth)
 
 
-def read_mcap(path: str, *, topic: str = '/wheel_states',
-              joint_names: Sequence[str]) -> WheelRecording:
+def align_truth(name: str, stamps: np.ndarray, truth_stamps: Sequence[float],
+                twists) -> np.ndarray:
+    """
+    Return the true twists (k, 3) at ``stamps``, linear between the ground truth's samples.
+
+    Exact at a stamp the ground truth has (``ssl_omni run --record`` publishes both topics
+    at every plant step); NaN outside its span and within its gaps (a step longer than
+    :data:`GAP_FACTOR` times its median step).
+
+    Raises
+    ------
+    RecordingError
+        For a non-finite ground-truth value.
+
+    """
+    truth_stamps = np.asarray(truth_stamps, dtype=float)
+    twists = np.asarray(twists, dtype=float).reshape(-1, 3)
+    if not np.all(np.isfinite(twists)) or not np.all(np.isfinite(truth_stamps)):
+        bad = int(np.count_nonzero(~np.isfinite(twists)))
+        raise RecordingError(f'{name}: {bad} non-finite ground-truth twist values')
+    order = np.argsort(truth_stamps, kind='stable')
+    truth_stamps, twists = truth_stamps[order], twists[order]
+    keep = np.concatenate(([True], np.diff(truth_stamps) > 0.0))
+    truth_stamps, twists = truth_stamps[keep], twists[keep]
+    stamps = np.asarray(stamps, dtype=float)
+    result = np.full((len(stamps), 3), np.nan)
+    if len(truth_stamps) < 2:
+        return result
+    for column in range(3):
+        result[:, column] = np.interp(stamps, truth_stamps, twists[:, column])
+    step = float(np.median(np.diff(truth_stamps)))
+    after = np.clip(np.searchsorted(truth_stamps, stamps), 1, len(truth_stamps) - 1)
+    span = truth_stamps[after] - truth_stamps[after - 1]
+    at_sample = np.minimum(np.abs(stamps - truth_stamps[after]),
+                           np.abs(stamps - truth_stamps[after - 1])) <= 1e-9
+    outside = (stamps < truth_stamps[0] - 1e-9) | (stamps > truth_stamps[-1] + 1e-9)
+    result[outside | ((span > GAP_FACTOR * step) & ~at_sample)] = np.nan
+    return result
+
+
+def read_mcap(path: str, *, topic: str = '/wheel_states', joint_names: Sequence[str],
+              truth_topic: Optional[str] = '/ground_truth') -> WheelRecording:
     """
     Read the wheel states of an MCAP recording (ROS 2 message encoding).
 
     ``topic`` holds sensor_msgs/JointState: ``velocity`` the measured wheel speeds [rad/s],
     ``effort`` the applied currents [A], for ``joint_names`` (any order in the message; the
     recording's columns follow ``joint_names``). The stamp is ``header.stamp``.
+    ``truth_topic`` (nav_msgs/Odometry, the twist in base_link), when the recording has it,
+    gives :attr:`WheelRecording.true_twist` (:func:`align_truth`); absent, None.
 
     Raises
     ------
@@ -154,8 +214,17 @@ def read_mcap(path: str, *, topic: str = '/wheel_states',
     index: Optional[List[int]] = None
     index_names: List[str] = []
     wanted = list(joint_names)
+    truth_stamps: List[float] = []
+    truth: List[Tuple[float, float, float]] = []
+    topics = [topic] + ([truth_topic] if truth_topic and truth_topic != topic else [])
     try:
-        for message in read_ros2_messages(path, topics=[topic]):
+        for message in read_ros2_messages(path, topics=topics):
+            if message.channel.topic != topic:
+                odometry = message.ros_msg
+                twist = odometry.twist.twist
+                truth_stamps.append(_stamp(odometry))
+                truth.append((twist.linear.x, twist.linear.y, twist.angular.z))
+                continue
             state = message.ros_msg
             names = list(state.name)
             if index is None or names != index_names:
@@ -181,7 +250,9 @@ def read_mcap(path: str, *, topic: str = '/wheel_states',
     if not times:
         raise RecordingError(f'{name}: no {topic} messages (sensor_msgs/JointState) in the '
                              'recording (--wheel-states-topic)')
-    return recording_from_samples(name, times, speeds, currents)
+    true_twist = (align_truth(name, np.array(times), truth_stamps, truth) if truth
+                  else None)
+    return recording_from_samples(name, times, speeds, currents, true_twist)
 
 
 def _stamp(state) -> float:
@@ -189,13 +260,14 @@ def _stamp(state) -> float:
 
 
 def simulate_recording(params: OmniParams, plant_params: OmniParams, scenario: Scenario, *,
-                       name: str = '') -> WheelRecording:
+                       name: str = '', ground_truth: bool = False) -> WheelRecording:
     """
     Return what ``ssl_omni run --record`` records of ``/wheel_states``, without ROS.
 
     The controller (``params``) and the plant (``plant_params``, its hidden values, model and
     encoder noise) in lockstep at one plant step per control step, as in a lockstep run: the
-    measured speeds and the applied currents of every plant step. Deterministic.
+    measured speeds and the applied currents of every plant step, and with ``ground_truth``
+    the body's true twist of each (``/ground_truth``). Deterministic.
     """
     rate = params.controller.rate_hz
     if plant_params.plant.rate_hz != rate:
@@ -210,6 +282,8 @@ def simulate_recording(params: OmniParams, plant_params: OmniParams, scenario: S
         np.empty((steps + 1, count))
     times[0], speeds[0], currents[0] = sample.time, sample.measured_wheel_speeds, \
         sample.applied_currents
+    twists = np.empty((steps + 1, 3))
+    twists[0] = sample.true_twist
     period = 1.0 / rate
     for step in range(steps):
         now = step * period
@@ -220,6 +294,8 @@ def simulate_recording(params: OmniParams, plant_params: OmniParams, scenario: S
         times[step + 1] = sample.time
         speeds[step + 1] = sample.measured_wheel_speeds
         currents[step + 1] = sample.applied_currents
+        twists[step + 1] = sample.true_twist
     if not math.isfinite(float(np.sum(speeds))):
         raise RuntimeError('the simulated run diverged')
-    return recording_from_samples(name or scenario.name, times, speeds, currents)
+    return recording_from_samples(name or scenario.name, times, speeds, currents,
+                                  twists if ground_truth else None)
