@@ -426,3 +426,35 @@ def test_hausman_test_rejects_a_difference_beyond_the_spread():
     ordinary = fit([1.0, 2.0], [0.01, 0.01])
     assert ident.hausman_test(ordinary, fit([1.5, 2.0], [0.02, 0.02])) < 1e-5
     assert ident.hausman_test(ordinary, fit([1.0, 2.0], [0.02, 0.02])) == pytest.approx(1.0)
+
+
+def test_a_seed_recording_is_fitted_without_the_velocity_product():
+    """
+    The seed plant is eq. (21) without E3: 'auto' keeps that equation and finds its robot.
+
+    There J_eq cannot be told from m and I (in range(M) both are the same form, MODEL_NOTES
+    E3's point), so it is held at the config and reported so; m and I, with J_eq at its
+    true value, come out exact. The rigid_body recording keeps E3; forced to 'eq21' it fits
+    worse by orders of magnitude.
+    """
+    _, params = _config()
+    seed = _hidden(**{'plant.model': 'seed', 'wheel.inertia': 2.0e-5,
+                      'wheel.coulomb_friction': 0.0})
+    recording = simulate_recording(params, seed, excite_scenario(params, seconds=SECONDS))
+    result = ident.identify(params, recording)
+    residuals = result.fit['model_residuals']
+    assert result.fit['model'] == 'eq21'
+    assert residuals['eq21'] < 1e-12 * residuals['e3']
+    assert not result.parameters['wheel.inertia'].identifiable
+    for name, truth in (('robot.mass', 2.8), ('robot.inertia', 0.0095),
+                        ('wheel.viscous_friction', 8.0e-5)):
+        assert result.parameters[name].identifiable, name
+        assert result.parameters[name].estimate == pytest.approx(truth, rel=1e-6), name
+    assert max(result.validation['rms_error_rad_s']) < 1e-6
+    rigid_recording = _recording(seconds=4.0)
+    chosen = ident.identify(params, rigid_recording)
+    assert chosen.fit['model'] == 'e3'
+    assert chosen.fit['model_residuals']['e3'] < 1e-6 * chosen.fit['model_residuals']['eq21']
+    forced = ident.identify(params, rigid_recording, model='eq21')
+    assert list(forced.fit['model_residuals']) == ['eq21']
+    assert forced.fit['fraction_explained'] < chosen.fit['fraction_explained'] - 1e-6

@@ -17,7 +17,7 @@ import sys
 
 from ssl_omni_sim.cli.args import check_output
 from ssl_omni_sim.studies.config import load_config
-from ssl_omni_sim.studies.identify import ESTIMATORS, identify
+from ssl_omni_sim.studies.identify import ESTIMATORS, identify, MODELS
 from ssl_omni_sim.studies.identify_report import (format_identification, identification_json,
                                                   params_file_text, plot_identification)
 from ssl_omni_sim.studies.recordings import read_mcap
@@ -40,7 +40,7 @@ def _command_identify(arguments: argparse.Namespace) -> int:
     names = _joint_names(arguments, params.robot.wheel_count)
     recording = read_mcap(arguments.recording, topic=arguments.wheel_states_topic,
                           joint_names=names, truth_topic=arguments.ground_truth_topic or None)
-    result = identify(params, recording, estimator=arguments.estimator)
+    result = identify(params, recording, estimator=arguments.estimator, model=arguments.model)
     if arguments.out:
         with open(arguments.out, 'w', encoding='utf-8') as stream:
             stream.write(params_file_text(result, arguments.config))
@@ -84,4 +84,8 @@ def add_parser(commands) -> None:
                         help='least squares, instrumental variables (unbiased under speed '
                              'noise, wider intervals), or auto: instrumental when the Hausman '
                              'test finds least squares biased (default)')
+    parser.add_argument('--model', choices=MODELS, default='auto',
+                        help='e3: eq. (21) with the velocity product of MODEL_NOTES E3 (a real '
+                             "robot's physics); eq21: without it (the seed plant); auto: both, "
+                             'the smaller residual kept (default)')
     parser.set_defaults(handler=_command_identify)

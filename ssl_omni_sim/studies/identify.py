@@ -39,6 +39,9 @@ from ssl_omni_sim.studies.identify_floor import (EXCLUDE_FACTOR, fit_floor, Floo
                                                  slipping_samples)
 from ssl_omni_sim.studies.recordings import WheelRecording
 
+#: The equations ``identify`` can fit (``model``): with the velocity product of E3, without
+#: it (the report's eq. 21 as the ``seed`` plant has it), or whichever fits better.
+MODELS = ('auto', 'e3', 'eq21')
 #: The linear parameters theta, in order, with their units.
 LINEAR_PARAMETERS: Tuple[Tuple[str, str], ...] = (
     ('m', 'kg'), ('m_x_cm', 'kg*m'), ('m_y_cm', 'kg*m'), ('I_o', 'kg*m^2'),
@@ -90,13 +93,17 @@ class Geometry:
     current_gain: float
     #: plant.coulomb_speed [rad/s], the regularisation of the dry friction.
     coulomb_speed: float
+    #: Whether the equation has the velocity-product term of MODEL_NOTES E3 (a real robot,
+    #: ``rigid_body`` and ``traction``); without it, the report's eq. (21) as it stands
+    #: (the ``seed`` plant).
+    velocity_product: bool = True
 
     @classmethod
-    def of(cls, params: OmniParams) -> 'Geometry':
+    def of(cls, params: OmniParams, velocity_product: bool = True) -> 'Geometry':
         """Return the known part of ``params``."""
         model = OmniModel(params)
         return cls(model.wheel_radius * np.array(model.M_pinv), model.k_j,
-                   params.plant.coulomb_speed)
+                   params.plant.coulomb_speed, velocity_product)
 
 
 def velocity_product_basis(twist: np.ndarray) -> np.ndarray:
@@ -134,7 +141,8 @@ def wheel_rates(geometry: Geometry, theta: np.ndarray, speeds: np.ndarray,
     body = np.tensordot(theta[:4], _D_BASIS, axes=1)
     inertia = P.T @ body @ P + theta[4] * np.eye(P.shape[1])
     twist = speeds @ P.T
-    product = np.tensordot(theta[:3], velocity_product_basis(twist), axes=1) @ P
+    product = (np.tensordot(theta[:3], velocity_product_basis(twist), axes=1) @ P
+               if geometry.velocity_product else 0.0)
     torque = (geometry.current_gain * currents - product - theta[5] * speeds
               - theta[6] * np.tanh(speeds / geometry.coulomb_speed))
     return np.linalg.solve(inertia, torque.T).T
@@ -162,6 +170,8 @@ def interval_equations(geometry: Geometry, speeds: np.ndarray, currents: np.ndar
         return half * (values[:-1] + values[1:])
 
     product_integral = trapezoid(product.transpose(1, 0, 2))     # (K, 3, 3)
+    if not geometry.velocity_product:
+        product_integral[:] = 0.0
     speed_integral = trapezoid(speeds)
     friction_integral = trapezoid(friction)
     if theta is not None:
@@ -169,9 +179,10 @@ def interval_equations(geometry: Geometry, speeds: np.ndarray, currents: np.ndar
         start = wheel_rates(geometry, theta, speeds[:-1], drive)     # rates at t_k+
         end = wheel_rates(geometry, theta, speeds[1:], drive)        # rates at t_{k+1}-
         scale = period * period / 12.0
-        product_integral += scale * (
-            velocity_product_rate(twist[:-1], start @ P.T)
-            - velocity_product_rate(twist[1:], end @ P.T)).transpose(1, 0, 2)
+        if geometry.velocity_product:
+            product_integral += scale * (
+                velocity_product_rate(twist[:-1], start @ P.T)
+                - velocity_product_rate(twist[1:], end @ P.T)).transpose(1, 0, 2)
         speed_integral += scale * (start - end)
         slope = (1.0 - friction * friction) / geometry.coulomb_speed
         friction_integral += scale * (slope[:-1] * start - slope[1:] * end)
@@ -543,9 +554,13 @@ def identified_params(params: OmniParams, values: np.ndarray, usable: np.ndarray
                           wheel=new_wheel), notes
 
 
-def simulation_params(params: OmniParams, theta: np.ndarray, period: float) -> OmniParams:
+def simulation_params(params: OmniParams, theta: np.ndarray, period: float,
+                      velocity_product: bool = True) -> OmniParams:
     """
     Return a plant configuration of the model ``theta``: rigid_body, ideal current driver.
+
+    ``rigid_body`` has the velocity product (E3); without it (``velocity_product`` False),
+    ``seed``, the report's eq. (21).
 
     The equivalents go whole into the wheel (``J_w = J_eq``, ``J_m = 0``, likewise B and T_c)
     so that any estimate > 0 is a valid plant.
@@ -559,7 +574,8 @@ def simulation_params(params: OmniParams, theta: np.ndarray, period: float) -> O
     wheel = replace(params.wheel, inertia=float(j_eq), viscous_friction=float(max(b_eq, 0.0)),
                     coulomb_friction=float(max(dry, 0.0)))
     rate = 1.0 / period
-    plant = replace(params.plant, model='rigid_body', driver='ideal_current',
+    plant = replace(params.plant, model='rigid_body' if velocity_product else 'seed',
+                    driver='ideal_current',
                     encoder_noise_std=0.0, rate_hz=rate,
                     odom_rate_hz=min(params.plant.odom_rate_hz, rate),
                     command_timeout=max(params.plant.command_timeout, 10.0 * period))
@@ -597,7 +613,8 @@ ESTIMATORS = ('auto', 'least-squares', 'instrumental')
 
 def identify(params: OmniParams, recording: WheelRecording, *,
              window: float = DEFAULT_WINDOW, fit_fraction: float = FIT_FRACTION,
-             validate: bool = True, estimator: str = 'auto') -> Identification:
+             validate: bool = True, estimator: str = 'auto',
+             model: str = 'auto') -> Identification:
     """
     Identify the robot of ``recording`` starting from the configuration ``params``.
 
@@ -606,7 +623,10 @@ def identify(params: OmniParams, recording: WheelRecording, *,
     ``estimator`` 'auto' fits least squares and switches to instrumental variables when the
     Hausman test finds it biased (p < :data:`HAUSMAN_LEVEL`); 'least-squares' and
     'instrumental' force one (the second is unbiased under speed noise, with wider
-    intervals).
+    intervals). ``model`` 'e3' fits eq. (21) with the velocity product of MODEL_NOTES E3 (the
+    physics of a real robot), 'eq21' the report's eq. (21) without it (the ``seed`` plant);
+    'auto' fits both on the same equations and keeps the one with the smaller residual (the
+    same parameters either way, so the residuals compare directly).
 
     Raises
     ------
@@ -617,14 +637,25 @@ def identify(params: OmniParams, recording: WheelRecording, *,
     if recording.wheel_count != params.robot.wheel_count:
         raise IdentificationError(f'{recording.name}: {recording.wheel_count} wheels recorded, '
                                   f'the config has {params.robot.wheel_count}')
-    geometry = Geometry.of(params)
+    if model not in MODELS:
+        raise ValueError(f'model must be one of {", ".join(MODELS)}, got {model!r}')
     prior, scale = _prior(params)
     fitted, held_out = recording.split(fit_fraction) if validate else (recording, None)
     if not fitted.segments:
         raise IdentificationError(f'{recording.name}: no gap-free part to fit')
     # Eq. (21) holds only without slip: where the ground truth shows it, those samples out.
     excluded = slipping_samples(params, fitted)
-    fit, first = fit_linear(geometry, fitted, prior, scale, window=window, excluded=excluded)
+    candidates = {}
+    for name, product in (('e3', True), ('eq21', False)):
+        if model in ('auto', name):
+            geometry = Geometry.of(params, velocity_product=product)
+            fits = fit_linear(geometry, fitted, prior, scale, window=window,
+                              excluded=excluded)
+            candidates[name] = (geometry, *fits)
+    residuals = {name: float(np.sum(fit.residual ** 2))
+                 for name, (_, fit, _) in candidates.items()}
+    chosen = min(residuals, key=residuals.get)
+    geometry, fit, first = candidates[chosen]
     # Does the noise of the speeds bias least squares? Instrumental variables on the same
     # equations tell (Hausman); if it does, the instrumental-variable fit is the estimate.
     final = window_equations(geometry, fitted, window, fit.theta, excluded)
@@ -691,11 +722,13 @@ def identify(params: OmniParams, recording: WheelRecording, *,
     if floor.identifiable:
         new_params = new_params.replace(floor=replace(new_params.floor, mu=floor.estimate))
     fit_report = _fit_report(fit, geometry, fitted, window)
-    fit_report.update(estimator=estimator, hausman_p_value=p_value,
+    fit_report.update(estimator=estimator, hausman_p_value=p_value, model=chosen,
+                      model_residuals=residuals,
                       ground_truth=recording.true_twist is not None,
                       slip_excluded_samples=0 if excluded is None else int(excluded.sum()),
                       slip_exclusion_m_s=EXCLUDE_FACTOR * params.floor.slip_velocity)
-    plant_params = simulation_params(params, theta, recording.period)
+    plant_params = simulation_params(params, theta, recording.period,
+                                     geometry.velocity_product)
     validation, predicted = {}, None
     if validate and held_out is not None and held_out.segments:
         predicted = simulate_speeds(plant_params, held_out)

@@ -53,10 +53,17 @@ def _format_value(value: float) -> str:
     return f'{value:.5g}' if math.isfinite(value) else '-'
 
 
+#: How the report names the two equations of ``identify(model=...)``.
+LABELS = {'e3': 'with the velocity product (E3)', 'eq21': 'without it (eq. 21)'}
+
+
 def format_identification(result: Identification) -> str:
     """Return the text report."""
-    lines = [f'identification from {result.recording} (equation error, eq. 21 with E3 and '
-             'dry friction)']
+    fit = result.fit
+    equation = ('eq. 21 with E3' if fit.get('model', 'e3') == 'e3'
+                else 'eq. 21 without E3, as the seed plant')
+    lines = [f'identification from {result.recording} (equation error, {equation}, and dry '
+             'friction)']
     lines.append(f'  {"parameter":24s} {"estimate":>12s} {"95 % interval":>27s} '
                  f'{"rel. s.e.":>9s} {"config":>11s}  identifiable')
     for name, estimate in {**result.parameters, **result.derived}.items():
@@ -72,7 +79,11 @@ def format_identification(result: Identification) -> str:
                      f'{relative_text} {_format_value(estimate.prior):>11s}  {flag}')
         if name == 'floor.mu':
             lines.append('  combined quantities at the wheel (what the equation holds):')
-    fit = result.fit
+    residuals = fit.get('model_residuals', {})
+    if len(residuals) > 1:
+        lines.append('  model: ' + ', '.join(
+            f'{LABELS[name]} leaves a residual sum of squares of {value:.3g}'
+            for name, value in residuals.items()) + f'; kept {LABELS[fit["model"]]}')
     lines.append(f'  estimator: {fit["estimator"]} (Hausman test of least squares against '
                  f'instrumental variables: p = {fit["hausman_p_value"]:.3g})')
     lines.append(f'  fit: {fit["samples"]} samples ({fit["duplicates"]} duplicates dropped, '
