@@ -13,7 +13,8 @@ import sys
 import time
 
 BENCHMARKS = ('bench_core', 'bench_lockstep', 'bench_plant', 'bench_nodes', 'bench_sweep',
-              'bench_firmware', 'bench_identify')
+              'bench_firmware', 'bench_identify',
+              'bench_batch')  # issue 13
 
 
 def main(argv=None) -> int:

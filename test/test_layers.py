@@ -70,9 +70,9 @@ def test_an_import_against_the_layers_breaks_a_contract(tmp_path, module, statem
 
 
 #: The layers, as README's "Layout" names them.
-LAYERS = ('ssl_omni_sim.cli', 'ssl_omni_sim.ros', 'ssl_omni_sim.studies', 'ssl_omni_sim.plant',
-          'ssl_omni_sim.grsim', 'ssl_omni_control.ros', 'ssl_omni_control.control',
-          'ssl_omni_control.model', 'msg_adapters')
+LAYERS = ('ssl_omni_sim.cli', 'ssl_omni_sim.ros', 'ssl_omni_sim.studies', 'ssl_omni_sim.batch',
+          'ssl_omni_sim.plant', 'ssl_omni_sim.grsim', 'ssl_omni_control.ros',
+          'ssl_omni_control.control', 'ssl_omni_control.model', 'msg_adapters')
 
 
 def readme_arrows() -> set:

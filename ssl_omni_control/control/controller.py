@@ -194,6 +194,33 @@ def _law_matrix(setup: ControllerSetup, model: OmniModel) -> np.ndarray:
                       -gains.delay))
 
 
+def step_matrix(setup: ControllerSetup, model: OmniModel) -> np.ndarray:
+    """
+    Return the matrix of one control step, shape (3n, 4n + d n), acting on X.
+
+    X = [omega_ref; omega_ref'; omega; z; u_{k-1..k-d}] of :class:`OmniController`.
+
+    Its rows give: the currents
+    j = K_p (omega_ref - omega) + K_i z - K_delay u + j_ff; the integrator's increment
+    T E (omega_ref - omega); the feedforward j_ff = (C_j omega_ref + H_j omega_ref') / k_j of
+    eq. (21) alone. The delay states are the past deviations u = j - j_ff: the LQR is designed
+    on the deviation from the reference, so the history must not hold (and cancel) j_ff. The
+    single controller and the batch (:mod:`ssl_omni_sim.batch`) both step with it.
+    """
+    gains, count = setup.gains, model.wheel_count
+    gain = _law_matrix(setup, model)
+    error_gain = -gain[:, 2 * count:3 * count]   # K_p E
+    reference_gain = gain[:, :count]
+    acceleration_gain = gain[:, count:2 * count]
+    increment = np.zeros_like(gain)
+    increment[:, :count] = gains.period * gains.error_map
+    increment[:, 2 * count:3 * count] = -gains.period * gains.error_map
+    feedforward = np.zeros_like(gain)
+    feedforward[:, :count] = reference_gain - error_gain
+    feedforward[:, count:2 * count] = acceleration_gain
+    return np.vstack((gain, increment, feedforward))
+
+
 _FLOAT64 = np.dtype(np.float64)
 
 
@@ -272,19 +299,7 @@ class OmniController:
         # delay states are the past deviations u = j - j_ff: the LQR is designed on the
         # deviation from the reference, so the history must not hold (and cancel) j_ff.
         gains, count = setup.gains, self._count
-        gain = _law_matrix(setup, self.model)
-        error_gain = -gain[:, 2 * count:3 * count]   # K_p E
-        reference_gain = gain[:, :count]
-        acceleration_gain = gain[:, count:2 * count]
-        # The rows below the gain give the integrator's increment T E (omega_ref - omega),
-        # then the feedforward j_ff alone.
-        increment = np.zeros_like(gain)
-        increment[:, :count] = gains.period * gains.error_map
-        increment[:, 2 * count:3 * count] = -gains.period * gains.error_map
-        feedforward = np.zeros_like(gain)
-        feedforward[:, :count] = reference_gain - error_gain
-        feedforward[:, count:2 * count] = acceleration_gain
-        self._gain = np.vstack((gain, increment, feedforward))
+        self._gain = step_matrix(setup, self.model)
         size = 4 * count + gains.delay.shape[1]
         if self._state.shape[0] != size:
             state = np.zeros(size)

@@ -27,13 +27,15 @@ from ssl_omni_control.model.dynamics import OmniModel
 from ssl_omni_control.model.params import MODEL_SCHEMA
 from ssl_omni_control.model.schema import ConfigError
 from ssl_omni_sim.cli import compare, envelope, excite, firmware, identify, run, sweep
+from ssl_omni_sim.cli import montecarlo  # batch increment (issue 13)
 from ssl_omni_sim.cli.args import finite_positive
 
 EXIT_USAGE = 2
 
 #: Modules that add a subcommand of their own: each has ``add_parser(commands)``, which
 #: registers its parser with ``set_defaults(handler=...)``.
-TOOL_MODULES = (run, envelope, compare, sweep, firmware, excite, identify)
+TOOL_MODULES = (run, envelope, compare, sweep, firmware, excite, identify,
+                montecarlo)
 
 #: (JSON key, description, unit) of every matrix ``ssl_omni model`` prints, in order.
 MODEL_QUANTITIES = (

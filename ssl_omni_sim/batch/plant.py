@@ -1,0 +1,406 @@
+"""
+The ``seed`` plant of N robots at once: eq. (21) behind the motor driver, exact ZOH (numpy).
+
+Robot ``i`` of the batch is :class:`~ssl_omni_sim.plant.omni_plant.OmniPlant` of
+``params[i]``, any robot, motor or wheel value per robot, a common wheel count n and plant
+rate. Per step, for the whole batch, one array operation per term:
+
+======================= ============================================== =================
+state                   wheel speeds omega_w (N, n), angles theta       rad/s, rad
+                        (N, n), pose [x, y, psi] (N, 3), energy books   m, m, rad; J
+input                   current command (N, n), clamped to              A
+                        ±motor.max_current, zero after
+                        ``plant.command_timeout`` (the watchdog)
+output                  :class:`BatchSample`
+======================= ============================================== =================
+
+In the current-driven mode (every wheel of ``ideal_current``, and of ``voltage_limited``
+while no terminal voltage reaches the supply) a step is the exact ZOH of eq. (26),
+``[omega(h); Δtheta] = G [omega(0); u]`` with G of :func:`batched_augmented_zoh`, the
+electrical and copper energy exact closed forms of the constant current, and the pose the
+SE(2) update of :func:`~ssl_omni_control.model.se2.advance_pose` (:func:`advance_poses`).
+A ``voltage_limited`` robot whose step the single plant's bound cannot prove free of a
+driver mode switch (``|d|∞ + |omega'(0)|∞ h φ1(‖A‖∞ h) >= V_s / (K N)``, d = omega + R u /
+(K N); :mod:`ssl_omni_sim.plant.integrators.exact`) is stepped alone by the single plant's
+own :class:`~ssl_omni_sim.plant.integrators.exact.ExactIntegrator`, switches located inside
+the step: the same integrator, not a second one.
+
+Not in the batch yet (refused with the reason): ``rigid_body`` and ``traction``, dry
+friction (``motor.coulomb_friction``, ``wheel.coulomb_friction`` > 0).
+"""
+
+import math
+from typing import Dict, List, NamedTuple, Sequence
+
+import numpy as np
+from scipy.linalg import expm
+
+from ssl_omni_control.model import se2
+from ssl_omni_control.model.dynamics import coulomb_torque, OmniModel
+from ssl_omni_control.model.schema import OmniParams
+from ssl_omni_sim.plant.effects import plant_effects
+from ssl_omni_sim.plant.integrators.exact import ExactIntegrator
+from ssl_omni_sim.plant.system import EffectSum
+
+#: Steps of encoder noise drawn at a time from each robot's generator (the stream is the
+#: single plant's: ``standard_normal(n)`` k times equals ``standard_normal((k, n))``).
+NOISE_BLOCK = 256
+#: Below this |angle| [rad] the arc functions use their series (as :mod:`se2`).
+_SERIES_ANGLE = 1e-3
+
+
+class BatchError(ValueError):
+    """A batch that cannot be built: mixed wheel counts or rates, a model not batched yet."""
+
+
+class BatchSample(NamedTuple):
+    """
+    The batch after one plant step (arrays owned by the plant: copy what you keep).
+
+    Attributes
+    ----------
+    wheel_speeds, measured_wheel_speeds : ndarray, shape (N, n)
+        True omega_w and omega_w plus the encoder noise [rad/s].
+    applied_currents : ndarray, shape (N, n)
+        Mean current the driver applied over the step [A].
+    voltage_limited : ndarray of bool, shape (N,)
+        Any wheel of the robot was voltage-saturated in the step.
+    body_twist : ndarray, shape (N, 3)
+        ``r M⁺ omega_w`` in base_link (eq. 7) [m/s, m/s, rad/s].
+    pose : ndarray, shape (N, 3)
+        [x, y, psi] in odom [m, m, rad], psi in [-pi, pi].
+    null_space_speed : ndarray, shape (N,)
+        ``|P omega_w|`` [rad/s] (MODEL_NOTES P2).
+    electrical_energy, copper_loss : ndarray, shape (N,)
+        Energy since the reset [J].
+
+    """
+
+    wheel_speeds: np.ndarray
+    measured_wheel_speeds: np.ndarray
+    applied_currents: np.ndarray
+    voltage_limited: np.ndarray
+    body_twist: np.ndarray
+    pose: np.ndarray
+    null_space_speed: np.ndarray
+    electrical_energy: np.ndarray
+    copper_loss: np.ndarray
+
+
+def wheel_state_space(models: Sequence[OmniModel]):
+    """
+    Return (A, B), shapes (N, n, n): eq. (26) for current input, ``A = -H_j⁻¹ C_j``.
+
+    ``B = k_j H_j⁻¹`` with H_j = H_r + J_eq I and C_j = B_eq I of eq. (21): the dynamics of
+    ``seed`` with every wheel current-driven.
+    """
+    inertia = np.stack([model.H_j for model in models])
+    inverse = np.linalg.inv(inertia)
+    damping = np.array([model.B_eq for model in models])
+    gain = np.array([model.k_j for model in models])
+    return -damping[:, None, None] * inverse, gain[:, None, None] * inverse
+
+
+def batched_augmented_zoh(state: np.ndarray, inputs: np.ndarray, period: float) -> np.ndarray:
+    """
+    Return G, shape (N, 2n, 2n): ``[omega(h); Δtheta] = G [omega(0); u]`` per robot.
+
+    Van Loan's block exponential, as :func:`~ssl_omni_sim.plant.linear.augmented_zoh`, of
+    ``[[A, 0, B], [I, 0, 0], [0, 0, 0]] h`` for the whole batch in one ``expm`` call.
+    """
+    count, n = state.shape[0], state.shape[1]
+    augmented = np.zeros((count, 3 * n, 3 * n))
+    augmented[:, :n, :n] = state
+    augmented[:, :n, 2 * n:] = inputs
+    augmented[:, n:2 * n, :n] = np.eye(n)
+    exponential = expm(augmented * period)
+    flow = np.empty((count, 2 * n, 2 * n))
+    flow[:, :, :n] = exponential[:, :2 * n, :n]
+    flow[:, :, n:] = exponential[:, :2 * n, 2 * n:]
+    return flow
+
+
+def arc_coefficients(angle: np.ndarray):
+    """Return ``sin(a)/a`` and ``(1 - cos(a))/a`` elementwise (:func:`se2.arc_coefficients`)."""
+    square = angle * angle
+    small = np.abs(angle) < _SERIES_ANGLE
+    safe = np.where(small, 1.0, angle)
+    sine = np.where(small, 1.0 - square / 6.0 + square * square / 120.0, np.sin(safe) / safe)
+    cosine = np.where(small, angle / 2.0 - angle * square / 24.0, (1.0 - np.cos(safe)) / safe)
+    return sine, cosine
+
+
+def advance_poses(pose: np.ndarray, travel: np.ndarray, start_twist: np.ndarray,
+                  end_twist: np.ndarray, period: float) -> np.ndarray:
+    """
+    Return the poses (N, 3) after a step: :func:`se2.advance_pose` for every robot.
+
+    ``travel`` (N, 3) is ``∫ [v, v_n, omega] dt`` over the step (body frame), the twists
+    (N, 3) those at its start and end: ``g(h) = g(0) exp(Ω)`` with the second Magnus term.
+    """
+    factor = period * period / 12.0
+    v0, n0, w0 = start_twist[:, 0], start_twist[:, 1], start_twist[:, 2]
+    v1, n1, w1 = end_twist[:, 0], end_twist[:, 1], end_twist[:, 2]
+    forward = travel[:, 0] + factor * (w1 * n0 - w0 * n1)
+    left = travel[:, 1] + factor * (w0 * v1 - w1 * v0)
+    angle = travel[:, 2]
+    sine, cosine = arc_coefficients(angle)
+    step_x = sine * forward - cosine * left
+    step_y = cosine * forward + sine * left
+    heading = pose[:, 2]
+    cos_h, sin_h = np.cos(heading), np.sin(heading)
+    result = np.empty_like(pose)
+    result[:, 0] = pose[:, 0] + cos_h * step_x - sin_h * step_y
+    result[:, 1] = pose[:, 1] + sin_h * step_x + cos_h * step_y
+    result[:, 2] = np.remainder(heading + angle + math.pi, 2.0 * math.pi) - math.pi
+    return result
+
+
+def _row_max(values: np.ndarray) -> np.ndarray:
+    """Return the largest entry of each row of (N, k) (faster than ``max(axis=1)``)."""
+    largest = values[:, 0].copy()
+    for column in range(1, values.shape[1]):
+        np.maximum(largest, values[:, column], out=largest)
+    return largest
+
+
+def common_value(params: Sequence[OmniParams], value_of, what: str):
+    """
+    Return the one value ``value_of(p)`` every robot of the batch shares.
+
+    Raises
+    ------
+    BatchError
+        For an empty batch, or robots that differ in it (``what`` names it).
+
+    """
+    if not params:
+        raise BatchError('a batch needs at least one robot')
+    values = {value_of(p) for p in params}
+    if len(values) != 1:
+        raise BatchError(f'every robot of a batch must have the same {what}, got '
+                         f'{sorted(values)}')
+    return values.pop()
+
+
+def _check(params: Sequence[OmniParams]) -> None:
+    common_value(params, lambda p: p.robot.wheel_count, 'wheel count')
+    common_value(params, lambda p: p.plant.rate_hz, 'plant.rate_hz')
+    for index, p in enumerate(params):
+        if p.plant.model != 'seed':
+            raise BatchError(f'robot {index}: plant.model {p.plant.model!r} is not batched '
+                             "yet (only 'seed')")
+        if coulomb_torque(p.motor, p.wheel) > 0.0:
+            raise BatchError(f'robot {index}: dry friction (motor.coulomb_friction, '
+                             'wheel.coulomb_friction > 0) is not batched yet')
+
+
+class BatchPlant:
+    """
+    N ``seed`` plants stepped together at ``plant.rate_hz`` (see the module).
+
+    Parameters
+    ----------
+    params : sequence of OmniParams, length N
+        Each robot's plant configuration; equal entries share their model.
+
+    Raises
+    ------
+    BatchError
+        For an empty batch, mixed wheel counts or plant rates, a plant model other than
+        ``seed``, or dry friction.
+
+    """
+
+    def __init__(self, params: Sequence[OmniParams]):
+        """Build the batch at rest at the origin with no command (see the class)."""
+        params = list(params)
+        _check(params)
+        self.params = params
+        cache: Dict[OmniParams, OmniModel] = {}
+        models = []
+        for robot in params:
+            model = cache.get(robot)
+            if model is None:
+                model = cache[robot] = OmniModel(robot)
+            models.append(model)
+        self.models = models
+        self.count = len(params)
+        self.wheel_count = n = models[0].wheel_count
+        self.period = period = 1.0 / params[0].plant.rate_hz
+        state, inputs = wheel_state_space(models)
+        self._state_matrix, self._input_matrix = state, inputs
+        flow = batched_augmented_zoh(state, inputs, period)
+        self._twist_map = twist_map = np.stack([model.wheel_radius * np.asarray(model.M_pinv)
+                                                for model in models])
+        self._projector = np.stack([np.asarray(model.null_projector) for model in models])
+        # One readout per robot, every output of a current-driven step as rows @ [omega; u]
+        # (as the single plant's readout): omega(h), Δtheta, twist(h), ∫twist, P omega(h),
+        # omega'(0).
+        self._readout = np.concatenate(
+            (flow, twist_map @ flow[:, :n], twist_map @ flow[:, n:],
+             self._projector @ flow[:, :n], np.concatenate((state, inputs), axis=2)), axis=1)
+        self._rows = {'speeds': slice(0, n), 'angles': slice(n, 2 * n),
+                      'twist': slice(2 * n, 2 * n + 3), 'travel': slice(2 * n + 3, 2 * n + 6),
+                      'null': slice(2 * n + 6, 3 * n + 6), 'rate': slice(3 * n + 6, 4 * n + 6)}
+        motor = [p.motor for p in params]
+        self._resistance = np.array([m.resistance for m in motor])
+        emf = np.array([m.torque_constant * m.gear_ratio for m in motor])     # K N
+        self._emf = emf
+        self._max_current = np.array([m.max_current for m in motor])
+        self._half_band = np.array([m.supply_voltage for m in motor]) / emf     # V_s / (K N)
+        self._input_factor = self._resistance / emf                            # R / (K N)
+        self._modal = np.array([p.plant.driver == 'voltage_limited' for p in params])
+        # h φ1(‖A‖∞ h) of the current-driven mode (LinearMode.reach).
+        growth = np.abs(state).sum(axis=2).max(axis=1) * period
+        self._reach = period * np.where(growth > 0.0, np.expm1(growth)
+                                        / np.where(growth > 0.0, growth, 1.0), 1.0)
+        self._noise_std = np.array([p.plant.encoder_noise_std for p in params])
+        self._noisy = np.flatnonzero(self._noise_std > 0.0)
+        self._seeds = [p.plant.noise_seed for p in params]
+        self._timeout_steps = np.array([p.plant.command_timeout for p in params]) / period \
+            - 1e-9
+        self._integrators: Dict[int, ExactIntegrator] = {}
+        #: Robot-steps integrated by the batch's fast path and by the located fallback.
+        self.fast_steps = 0
+        self.located_steps = 0
+        self.reset()
+
+    def reset(self) -> BatchSample:
+        """Bring every robot to rest at the origin, energy books empty, no command."""
+        n, count = self.wheel_count, self.count
+        self._speeds = np.zeros((count, n))
+        self._angles = np.zeros((count, n))
+        self._pose = np.zeros((count, 3))
+        self._twist = np.zeros((count, 3))
+        self._electrical = np.zeros(count)
+        self._copper = np.zeros(count)
+        self._command = np.zeros((count, n))
+        self._since_command = np.full(count, np.inf)   # steps since the command (none: inf)
+        self._rngs = [np.random.default_rng(seed) for seed in self._seeds]
+        self._noise = np.zeros((count, NOISE_BLOCK, n))
+        self._noise_index = NOISE_BLOCK
+        # The single plant draws once when built (its own reset) and once per reset: the
+        # stream of a fresh OmniPlant reset once, as run_lockstep sees it.
+        self._measure(self._speeds)
+        zeros = np.zeros((count, n))
+        return BatchSample(self._speeds, self._measure(self._speeds), zeros,
+                           np.zeros(count, bool),
+                           self._twist, self._pose, np.zeros(count), self._electrical,
+                           self._copper)
+
+    def command(self, currents: np.ndarray) -> None:
+        """
+        Set the current commands [A], shape (N, n), clamped to ±motor.max_current per robot.
+
+        Raises
+        ------
+        ValueError
+            If ``currents`` has the wrong shape or a value that is not finite.
+
+        """
+        currents = np.asarray(currents, dtype=float)
+        if currents.shape != self._command.shape:
+            raise ValueError(f'currents must have shape {self._command.shape}, got '
+                             f'{currents.shape}')
+        if not np.isfinite(currents).all():
+            raise ValueError('currents must be finite')
+        limit = self._max_current[:, None]
+        np.clip(currents, -limit, limit, out=self._command)
+        self._since_command[:] = 0.0
+
+    def _integrator(self, index: int) -> ExactIntegrator:
+        """Return the single plant's exact integrator of robot ``index`` (built once)."""
+        integrator = self._integrators.get(index)
+        if integrator is None:
+            model = self.models[index]
+            base, driver, further = plant_effects(model)
+            integrator = ExactIntegrator(EffectSum(base, driver, further), self.period,
+                                         self._twist_map[index], self._projector[index])
+            self._integrators[index] = integrator
+        return integrator
+
+    def step(self) -> BatchSample:
+        """Advance every robot one step of ``1 / plant.rate_hz``; return the batch sample."""
+        period = self.period
+        tripped = self._since_command >= self._timeout_steps
+        command = np.where(tripped[:, None], 0.0, self._command)
+        speeds = self._speeds
+        stimulus = np.concatenate((speeds, command), axis=1)
+        rows = self._rows
+        result = np.einsum('nij,nj->ni', self._readout, stimulus)
+        new_speeds, travel = result[:, rows['speeds']], result[:, rows['angles']]
+        new_twist = result[:, rows['twist']]
+        # Robots the current-driven ZOH integrates exactly: ideal drivers, and voltage-limited
+        # ones whose step provably keeps every terminal voltage inside the supply.
+        located = np.zeros(self.count, bool)
+        if self._modal.any():
+            deviation = _row_max(np.abs(speeds + self._input_factor[:, None] * command))
+            bound = _row_max(np.abs(result[:, rows['rate']])) * self._reach
+            located = self._modal & ~(self._half_band - deviation > bound)
+        pose = advance_poses(self._pose, result[:, rows['travel']], self._twist, new_twist,
+                             period)
+        squares = np.einsum('ni,ni->n', command, command)
+        copper = self._resistance * squares * period
+        electrical = copper + self._emf * np.einsum('ni,ni->n', command, travel)
+        applied = command.copy()
+        limited = np.zeros(self.count, bool)
+        for index in np.flatnonzero(located).tolist():
+            self._located(index, command[index], new_speeds, travel, applied, limited, pose,
+                          new_twist, copper, electrical)
+        self.located_steps += int(located.sum())
+        self.fast_steps += self.count - int(located.sum())
+        self._electrical += electrical
+        self._copper += copper
+        self._speeds = new_speeds
+        self._angles += travel
+        self._pose, self._twist = pose, new_twist
+        self._since_command += 1.0
+        null = result[:, rows['null']]
+        if located.any():
+            null = np.einsum('nij,nj->ni', self._projector, new_speeds)
+        return BatchSample(new_speeds, self._measure(new_speeds), applied, limited, new_twist,
+                           pose, np.sqrt(np.einsum('ni,ni->n', null, null)), self._electrical,
+                           self._copper)
+
+    def _located(self, index: int, command: np.ndarray, speeds: np.ndarray,
+                 travel: np.ndarray, applied: np.ndarray, limited: np.ndarray,
+                 pose: np.ndarray, twist: np.ndarray, copper: np.ndarray,
+                 electrical: np.ndarray) -> None:
+        """Step robot ``index`` alone on the single plant's integrator (mode switches)."""
+        result = self._integrator(index).step(self._speeds[index].copy(), command.copy())
+        twist_map = self._twist_map[index]
+        robot_pose = tuple(self._pose[index].tolist())
+        robot_twist = tuple(self._twist[index].tolist())
+        electrical[index] = copper[index] = 0.0
+        for piece in result.pieces:
+            electrical[index] += piece.integrals[0]
+            copper[index] += piece.integrals[1]
+            end_twist = tuple((twist_map @ piece.speeds).tolist())
+            forward, left, turn = (twist_map @ piece.angle).tolist()
+            robot_pose = se2.advance_pose(robot_pose, forward, left, turn, robot_twist,
+                                          end_twist, piece.duration)
+            robot_twist = end_twist
+        speeds[index] = result.speeds
+        travel[index] = result.angle
+        applied[index] = result.current_integral / self.period
+        limited[index] = bool(result.limited.any())
+        pose[index] = robot_pose
+        twist[index] = robot_twist
+
+    def _measure(self, speeds: np.ndarray) -> np.ndarray:
+        """Return the speeds plus each noisy robot's encoder noise (its own seeded stream)."""
+        if not self._noisy.size:
+            return speeds
+        if self._noise_index == NOISE_BLOCK:
+            for index in self._noisy.tolist():
+                self._noise[index] = self._rngs[index].standard_normal(
+                    (NOISE_BLOCK, self.wheel_count))
+            self._noise_index = 0
+        measured = speeds + self._noise_std[:, None] * self._noise[:, self._noise_index]
+        self._noise_index += 1
+        return measured
+
+    def integrator_counts(self) -> List[int]:
+        """Return [fast, located] robot-steps since the plant was built."""
+        return [self.fast_steps, self.located_steps]
