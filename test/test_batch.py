@@ -190,3 +190,29 @@ def test_mixed_wheel_counts_and_the_traction_limit_are_refused():
         BatchController([load_config(CONFIG)[1]])
     with pytest.raises(BatchError, match='at least one robot'):
         BatchPlant([])
+
+
+def test_timeouts_and_plant_substeps_are_the_single_robots():
+    """A stale cmd_vel decays at the limits; a plant at 2 kHz whose watchdog trips in between."""
+    base = _base()
+    slow = base.replace(plant=replace(base.plant, rate_hz=2000.0, command_timeout=0.0005))
+    variants = [_variant(base, mode='siso').replace(
+        plant=replace(slow.plant, command_timeout=1.0)), _variant(base).replace(plant=slow.plant)]
+    variants[1] = variants[1].replace(controller=replace(variants[1].controller,
+                                                         cmd_vel_timeout=0.2))
+    scenario = get_scenario('step')
+    record = run_batch(variants, scenario, command_rate_hz=1.5, traces=True)
+    for index, params in enumerate(variants):
+        single = run_lockstep(params, scenario, command_rate_hz=1.5)
+        for name in ('reference', 'twist', 'currents', 'applied_currents', 'pose'):
+            expected = getattr(single, name)
+            assert_allclose(record.traces[name][:, index], expected, rtol=0.0,
+                            atol=RELATIVE * np.max(np.abs(expected)), err_msg=name)
+    # The command went stale between re-sends: the reference fell back to zero at times.
+    reference = record.traces['reference'][:, 1, 0]
+    assert np.any((record.traces['command'][:, 1, 0] == 1.0) & (np.abs(reference) < 1e-12))
+    # The watchdog zeroes the second plant step of each control period, the one recorded
+    # (as run_lockstep records the last sample): no current there, yet the robot moved.
+    assert np.all(record.traces['applied_currents'][:, 1] == 0.0)
+    assert np.max(np.abs(record.traces['currents'][:, 1])) > 1.0
+    assert np.max(np.abs(record.traces['twist'][:, 1, 0])) > 0.5

@@ -167,3 +167,27 @@ def test_the_command_writes_the_csv_and_the_json_summary(tmp_path, capsys):
     assert len(lines) == 1 + 3 * 2
     masses = {line.split(',')[3] for line in lines[1:]}
     assert len(masses) == 3          # the same three robots for both controllers
+
+
+def _chunked_and_whole(jobs):
+    flat, base = _config()
+    drawn = draw_samples([parse_variation('robot.mass=normal:0.1')], base, 5, seed=9)
+    samples = sample_params(flat, drawn, OVERRIDES)
+    scenarios = [get_scenario('step')]
+    whole = run_study(base, samples, ['lqr'], scenarios)
+    chunked = run_study(base, samples, ['lqr'], scenarios, chunk=2, jobs=jobs)
+    assert whole.keys() == chunked.keys()
+    for key, figures in whole.items():
+        for name, values in figures.items():
+            assert np.array_equal(values, chunked[key][name]), (key, name)
+
+
+def test_the_figures_do_not_depend_on_the_chunks():
+    """Batches of 2, 2 and 1 robots give the figures of one batch of 5, to the last bit."""
+    _chunked_and_whole(jobs=1)
+
+
+@pytest.mark.slow
+def test_the_figures_do_not_depend_on_the_workers():
+    """The same on 2 worker processes (a fork server: about 20 s to start on 2 busy cores)."""
+    _chunked_and_whole(jobs=2)

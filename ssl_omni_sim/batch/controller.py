@@ -199,7 +199,7 @@ class BatchController:
     def _wheel_speeds(self, twist: np.ndarray) -> np.ndarray:
         """Return (1/r) M twist per robot (eq. 6), shape (N, n)."""
         if self._shared_rows is not None:
-            return twist @ self._shared_rows
+            return np.einsum('nj,ji->ni', twist, self._shared_rows)
         return np.einsum('nij,nj->ni', self._wheel_rows, twist)
 
     # -- the reference (reference.py, steps 1-4) -------------------------------------------
@@ -283,11 +283,13 @@ class BatchController:
         if self._stacked is not None:
             np.einsum('nij,nj->ni', self._stacked, state, out=product)
         else:
+            # einsum, not BLAS: BLAS picks kernels by the row count, so a robot's round-off
+            # would depend on the size of its batch (and the figures on the chunking).
             for rows, transposed in self._groups:
                 if isinstance(rows, slice):
-                    np.dot(state, transposed, out=product)
+                    np.einsum('nj,ji->ni', state, transposed, out=product)
                 else:
-                    product[rows] = state[rows] @ transposed
+                    product[rows] = np.einsum('nj,ji->ni', state[rows], transposed)
         if self._dry:
             dry = self._coulomb_gain[:, None] * np.tanh(state[:, :n] / COULOMB_FEEDFORWARD_SPEED)
             product[:, :n] += dry

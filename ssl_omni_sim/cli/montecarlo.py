@@ -62,7 +62,7 @@ def run_montecarlo_command(arguments: argparse.Namespace) -> int:
         samples = samples * arguments.samples
     started = time.perf_counter()
     results = run_study(base, samples, arguments.modes, scenarios, matched=arguments.matched,
-                        chunk=arguments.chunk)
+                        chunk=arguments.chunk, jobs=arguments.jobs)
     elapsed = time.perf_counter() - started
     document = summary(results, drawn, arguments.modes, scenarios, arguments.samples,
                        arguments.matched)
@@ -109,6 +109,8 @@ def add_parser(commands) -> argparse.ArgumentParser:
                              "configuration's robot, run on the sampled plant)")
     parser.add_argument('--chunk', type=positive_int, default=DEFAULT_CHUNK, metavar='N',
                         help=f'robots per batch (default {DEFAULT_CHUNK})')
+    parser.add_argument('--jobs', type=positive_int, default=1, metavar='N',
+                        help='worker processes, one batch each at a time (default 1)')
     parser.add_argument('--out', metavar='FILE.csv', help='per-sample figures as CSV')
     parser.add_argument('--json', action='store_true', help='print the summary as one object')
     parser.set_defaults(handler=run_montecarlo_command)

@@ -281,6 +281,10 @@ def _one_blas_thread() -> Iterator[None]:
                 os.environ.pop(name, None)
 
 
+#: The same, for other studies' pools (``montecarlo``; batch increment, issue 13).
+one_blas_thread = _one_blas_thread
+
+
 @contextmanager
 def worker_pool(jobs: int, base: Mapping[str, Any], scenarios: Mapping[str, Scenario],
                 mu: Optional[float] = None):

@@ -22,6 +22,7 @@ of the reference yet: the study sets ``controller.traction_limit`` false and say
 
 from dataclasses import dataclass, replace
 import math
+import multiprocessing
 from typing import Any, Dict, List, Mapping, Sequence, Tuple
 
 import numpy as np
@@ -29,6 +30,7 @@ from ssl_omni_control.model.schema import ConfigError, DOUBLE, OmniParams
 from ssl_omni_sim.batch.lockstep import run_batch
 from ssl_omni_sim.batch.plant import BatchError
 from ssl_omni_sim.studies.config import params_from_flat, STUDY_SCHEMA
+from ssl_omni_sim.studies.engine import one_blas_thread
 from ssl_omni_sim.studies.report import commanded_path_points
 from ssl_omni_sim.studies.scenarios import Scenario
 
@@ -192,31 +194,52 @@ def _figures(record, scenario: Scenario, plants: Sequence[OmniParams]) -> Dict[s
     }
 
 
+def _run_chunk(task) -> Dict[str, np.ndarray]:
+    """Run one batch (designs, plants, scenario, label); return its figures."""
+    designs, plants, scenario, label = task
+    try:
+        record = run_batch(designs, scenario, plant_params=plants)
+    except BatchError as error:
+        raise ValueError(f'{label}: {error}') from None
+    return _figures(record, scenario, plants)
+
+
 def run_study(base: OmniParams, samples: Sequence[OmniParams], modes: Sequence[str],
               scenarios: Sequence[Scenario], *, matched: bool = False,
-              chunk: int = DEFAULT_CHUNK) -> Dict[Tuple[str, str], Dict[str, np.ndarray]]:
+              chunk: int = DEFAULT_CHUNK,
+              jobs: int = 1) -> Dict[Tuple[str, str], Dict[str, np.ndarray]]:
     """
     Run every mode on every scenario for all samples; return figures per (scenario, mode).
 
     The controller of a mode is designed for ``base`` (or, ``matched``, for each sample) and
-    runs on each sample's plant; samples go in chunks of ``chunk`` robots per batch.
+    runs on each sample's plant; samples go in chunks of ``chunk`` robots per batch, the
+    batches on ``jobs`` worker processes. Every robot's run is independent and
+    deterministic, so the figures do not depend on ``chunk`` or ``jobs``.
     """
-    results = {}
+    keys, tasks = [], []
     for scenario in scenarios:
         for mode in modes:
-            columns: Dict[str, List[np.ndarray]] = {name: [] for name, _ in FIGURES}
             for start in range(0, len(samples), chunk):
-                plants = samples[start:start + chunk]
+                plants = list(samples[start:start + chunk])
                 designs = [_with_mode(p if matched else base, mode) for p in plants]
-                try:
-                    record = run_batch(designs, scenario, plant_params=plants)
-                except BatchError as error:
-                    raise ValueError(f'{mode} on {scenario.name}: {error}') from None
-                for name, value in _figures(record, scenario, plants).items():
-                    columns[name].append(value)
-            results[(scenario.name, mode)] = {name: np.concatenate(parts)
-                                              for name, parts in columns.items()}
-    return results
+                keys.append((scenario.name, mode))
+                tasks.append((designs, plants, scenario, f'{mode} on {scenario.name}'))
+    if jobs > 1 and len(tasks) > 1:
+        context = multiprocessing.get_context('forkserver')
+        context.set_forkserver_preload([__name__])
+        with one_blas_thread():
+            pool = context.Pool(min(jobs, len(tasks)))
+        with pool:
+            outputs = pool.map(_run_chunk, tasks, chunksize=1)
+    else:
+        outputs = [_run_chunk(task) for task in tasks]
+    results: Dict[Tuple[str, str], Dict[str, List[np.ndarray]]] = {}
+    for key, figures in zip(keys, outputs):
+        columns = results.setdefault(key, {name: [] for name, _ in FIGURES})
+        for name, value in figures.items():
+            columns[name].append(value)
+    return {key: {name: np.concatenate(parts) for name, parts in columns.items()}
+            for key, columns in results.items()}
 
 
 def _with_mode(params: OmniParams, mode: str) -> OmniParams:
