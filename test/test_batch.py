@@ -188,6 +188,11 @@ def test_mixed_wheel_counts_and_the_traction_limit_are_refused():
         BatchController([base, three])
     with pytest.raises(BatchError, match='traction_limit is not batched'):
         BatchController([load_config(CONFIG)[1]])
+    for name in ('traction_allocation', 'feedforward_velocity_product'):
+        refused = load_config(CONFIG, {'controller.traction_limit': False,
+                                       f'controller.{name}': True})[1]
+        with pytest.raises(BatchError, match=f'{name} is not batched'):
+            BatchController([base, refused])
     with pytest.raises(BatchError, match='at least one robot'):
         BatchPlant([])
 

@@ -14,7 +14,8 @@ states, the command and feedback timeouts.
 The reference shaping is :mod:`ssl_omni_control.control.reference`'s steps 1-4 over the
 batch (velocity, wheel-speed and centripetal limits, then the acceleration limits with the
 centripetal term). Not batched yet, and refused: the floor's traction limit (step 5,
-``controller.traction_limit``) and torque vectoring (``controller.traction_allocation``).
+``controller.traction_limit``), torque vectoring (``controller.traction_allocation``) and the
+velocity-product feedforward (``controller.feedforward_velocity_product``).
 """
 
 from typing import Dict, List, NamedTuple, Sequence, Tuple
@@ -66,6 +67,9 @@ def _design(index: int, params: OmniParams) -> _Design:
     controller = params.controller
     if controller.feedforward and controller.traction_allocation and model.wheel_count > 3:
         raise BatchError(f'robot {index}: controller.traction_allocation is not batched yet')
+    if controller.feedforward and controller.feedforward_velocity_product:
+        raise BatchError(f'robot {index}: controller.feedforward_velocity_product is not '
+                         'batched yet')
     return _Design(setup, model, step_matrix(setup, model))
 
 
