@@ -300,3 +300,33 @@ def test_diagnostics_report_a_wheel_spinning_up(running):
     assert status.level == DiagnosticStatus.WARN, status.message
     assert 'wheel 3 spinning up' in status.message and values['spinning_wheels'] == '3'
     assert float(values['slip_indicator_radps']) == pytest.approx(2.0, rel=1e-2)
+
+
+def test_a_backlog_of_states_is_read_in_one_callback_and_the_newest_stands():
+    """
+    States that queued while the executor was busy are all read; the control uses the newest.
+
+    Before, the executor handed the node one state a pass: in ``ssl_omni run --realtime`` the
+    queue of 10 stayed full and each control step used a state 10-12 periods old.
+    """
+    with _controller_with('controller.trigger:=feedback') as (executor, node, peer):
+        assert spin_until(executor, lambda: peer.count_subscribers('wheel_states') > 0)
+        assert spin_until(executor, lambda: node.count_publishers('wheel_states') > 0)
+        # Ten states (the queue's depth) in the queue before the controller's callback runs.
+        for speed in range(1, 11):
+            peer.publish_states([float(speed)] * 4)
+        assert spin_until(executor, lambda: node.controller.feedback[0] == 10.0)
+        spin_until(executor, lambda: False, timeout=0.1)
+        # One control step per callback: one a state before, far fewer now (DDS may hand
+        # the queue over in a few parts), and the newest state stands.
+        assert 1 <= node.control_steps <= 5
+        assert node.controller.feedback[0] == 10.0
+        assert node.fresh_feedback_steps == node.control_steps
+
+
+def test_diagnostics_give_the_share_of_steps_with_a_new_state():
+    """fresh_feedback_fraction: the share of control steps that had a new wheel state."""
+    with _controller_with() as (executor, node, _):
+        values = {item.key: item.value
+                  for item in node.diagnostics(10, 0, 0.01, fresh=4).status[0].values}
+    assert values['fresh_feedback_fraction'] == '0.4000'

@@ -191,3 +191,36 @@ def test_traction_ground_truth_leaves_odom_behind_and_diagnostics_say_why(runnin
     # The timer publishes them too, once a second of wall time.
     assert spin_until(executor, lambda: len(peer.diagnostics) > 0, timeout=5.0)
     assert peer.diagnostics[-1].status[0].name == 'omni_plant: floor contact'
+
+
+def test_a_paced_plant_waits_for_a_command_after_max_steps_per_command():
+    """
+    With plant.max_steps_per_command 2 the plant takes two steps on a command, then waits.
+
+    Simulated time falls behind the wall clock (held_steps) instead of running the robot on a
+    command no controller renewed; each command buys two more steps.
+    """
+    with ros_context() as context:
+        node = OmniPlantNode(context=context, cli_args=[
+            '--ros-args', '--params-file', REPORT_CONFIG, '-p', 'plant.real_time_factor:=1.0',
+            '-p', 'plant.max_steps_per_command:=2'])
+        peer = Peer(context=context)
+        with executor_with(context, node, peer) as executor:
+            assert spin_until(executor, lambda: node.held_steps > 50, timeout=30.0)
+            assert node.step_count == 2 and node.answered_steps == 0
+            assert spin_until(executor, lambda: node.count_publishers(
+                'wheel_current_commands') > 0)
+            peer.command([0.0] * 4)
+            assert spin_until(executor, lambda: node.step_count == 4)
+            spin_until(executor, lambda: False, timeout=0.1)
+            assert node.step_count == 4 and node.answered_steps == 1
+
+
+def test_without_max_steps_per_command_the_plant_runs_on_the_wall_clock():
+    """The default (0): no controller in the loop, and the plant keeps stepping."""
+    with ros_context() as context:
+        node = OmniPlantNode(context=context, cli_args=[
+            '--ros-args', '--params-file', REPORT_CONFIG, '-p', 'plant.real_time_factor:=1.0'])
+        with executor_with(context, node) as executor:
+            assert spin_until(executor, lambda: node.step_count > 50, timeout=30.0)
+    assert node.held_steps == 0

@@ -4,17 +4,16 @@ import json
 import os
 import subprocess
 import sys
-import time
 
 from conftest import make_params, REPORT_CONFIG
 from matplotlib.image import imread
 from mcap_ros2.reader import read_ros2_messages
 import numpy as np
 import pytest
-from ssl_omni_sim.ros.run import run_domain
+from ssl_omni_sim.ros.run import LoopPace, REALTIME_STEPS_PER_COMMAND, run_domain
 from ssl_omni_sim.studies.lockstep import run_lockstep
 from ssl_omni_sim.studies.report import analyse
-from ssl_omni_sim.studies.scenarios import load_scenario_file, Scenario
+from ssl_omni_sim.studies.scenarios import load_scenario_file
 
 pytestmark = pytest.mark.ros
 
@@ -135,31 +134,35 @@ def test_scenario_file_that_would_never_end_is_refused(tmp_path, text, message):
     assert len(lines) == 1 and lines[0].endswith(f'{path}: {message}'), result.stderr
 
 
-#: A real-time run steps the plant, the controller and the driver at 1 kHz in one Python
-#: process, over DDS; it keeps that pace only on a machine that runs the headless loop (the
-#: same cores, no DDS) at least this many times faster than real time. The last sessions'
-#: machine ran it at 48-55x and tracked; this session's ran it at 5-44x (its CPU took twice
-#: as long for the same step), and real-time runs of any version of the code then rang in
-#: rotation at the current limit in about half of the runs.
-REALTIME_MIN_HEADLESS_FACTOR = 40.0
+#: The issue's scenario: 0.3 m/s forward for 1 s, then stop. Before the fix a real-time run
+#: of it on the 2-core VM rang in rotation (omega RMS 2.3-2.5 rad/s, commanded 0) with the
+#: currents at the limit 60-70 % of the time; in lockstep it tracks (v RMS 1.1e-3 m/s).
+GENTLE_SCENARIO = """\
+duration: 2.0
+segments:
+  - {t: 0.0, twist: [0.3, 0.0, 0.0]}
+  - {t: 1.0, twist: [0.0, 0.0, 0.0]}
+"""
+#: A real-time run may track a little worse than lockstep (the loop has a period or two more
+#: of delay, and the plant may take two steps on a command): bounds on top of lockstep's.
+REALTIME_EXTRA_LINEAR_RMS = 0.01      # m/s
+REALTIME_EXTRA_ANGULAR_RMS = 0.01     # rad/s
+REALTIME_EXTRA_SATURATED = 0.02       # share of the steps
+
+
+def _check_pace(pace, steps_per_command):
+    """Check that the pace report adds up and no command drove more steps than allowed."""
+    assert pace['plant_steps'] >= pace['answered_steps'] > 0
+    assert pace['control_steps'] >= pace['fresh_feedback_steps'] > 0
+    assert 0.0 < pace['real_time_fraction'] <= 1.05
+    # Before its first command the plant takes steps_per_command steps on none.
+    assert pace['plant_steps'] <= steps_per_command * (pace['answered_steps'] + 1)
 
 
 def test_realtime_run_tracks(tmp_path):
     """--realtime runs the nodes on their timers, paced to the wall clock, and still tracks."""
     scenario = tmp_path / 'short.yaml'
     scenario.write_text(SCENARIO)
-    # The machine's pace in the same run: the headless loop, its set-up taken out (a run of
-    # 3 s less one of 0.05 s).
-    params, times = make_params(), []
-    for duration in (0.05, 3.0):
-        started = time.perf_counter()
-        run_lockstep(params, Scenario('pace', (0.0,), ((0.8, 0.3, 0.0),), duration))
-        times.append(time.perf_counter() - started)
-    factor = (3.0 - 0.05) / max(times[1] - times[0], 1e-9)
-    if factor < REALTIME_MIN_HEADLESS_FACTOR:
-        pytest.skip(f'this machine runs the headless loop at {factor:.0f}x real time only '
-                    f'(< {REALTIME_MIN_HEADLESS_FACTOR:g}x): a real-time run of three nodes '
-                    'in one process cannot keep its 1 kHz pace here')
     result = _run('--config', REPORT_CONFIG, '--scenario', str(scenario), '--json',
                   '--realtime')
     assert result.returncode == 0, result.stderr
@@ -167,8 +170,39 @@ def test_realtime_run_tracks(tmp_path):
     assert report['duration'] == pytest.approx(0.6)
     # Over DDS in real time the loop has a few periods of delay and loses samples now and
     # then: the tracking is looser than in lockstep, but the robot follows.
-    assert max(report['rms_error'][:2]) < 0.05
-    assert report['saturated_fraction'] < 0.05
+    assert max(report['rms_error'][:2]) < 0.05, report['realtime']
+    assert report['saturated_fraction'] < 0.05, report['realtime']
+    _check_pace(report['realtime'], REALTIME_STEPS_PER_COMMAND)
+
+
+def test_realtime_run_tracks_as_the_lockstep_run_does(tmp_path):
+    """
+    The issue's gentle scenario in real time tracks within a little of the same run in lockstep.
+
+    However slowly this machine serves the three nodes' callbacks (the run reports how far
+    simulated time fell behind the wall clock, and warns), no command drives the plant for
+    more than REALTIME_STEPS_PER_COMMAND steps, so the loop is the design's.
+    """
+    scenario = tmp_path / 'gentle.yaml'
+    scenario.write_text(GENTLE_SCENARIO)
+    lockstep = _run('--config', REPORT_CONFIG, '--scenario', str(scenario), '--json')
+    realtime = _run('--config', REPORT_CONFIG, '--scenario', str(scenario), '--json',
+                    '--realtime')
+    assert lockstep.returncode == 0, lockstep.stderr
+    assert realtime.returncode == 0, realtime.stderr
+    baseline, report = json.loads(lockstep.stdout), json.loads(realtime.stdout)
+    pace = report['realtime']
+    figures = (f"real time: {report['rms_error']}, saturated {report['saturated_fraction']}; "
+               f"lockstep: {baseline['rms_error']}; pace {pace}")
+    assert report['rms_error'][0] < baseline['rms_error'][0] + REALTIME_EXTRA_LINEAR_RMS, \
+        figures
+    assert report['rms_error'][2] < baseline['rms_error'][2] + REALTIME_EXTRA_ANGULAR_RMS, \
+        figures
+    assert report['saturated_fraction'] < \
+        baseline['saturated_fraction'] + REALTIME_EXTRA_SATURATED, figures
+    _check_pace(pace, REALTIME_STEPS_PER_COMMAND)
+    if not pace['kept_pace']:
+        assert 'warning: the loop did not keep its pace' in realtime.stderr
 
 
 def test_plant_block_gives_the_plant_other_robot_values(tmp_path):
@@ -278,3 +312,17 @@ def test_a_traction_run_reports_the_slip_the_headless_run_does(tmp_path):
                 'rms_error'):
         np.testing.assert_allclose(report[key], headless[key], rtol=1e-9, atol=1e-12,
                                    err_msg=key)
+
+
+def test_the_pace_of_a_run_that_fell_behind_real_time():
+    """LoopPace: the fractions from the counts, and a run at half real time did not keep it."""
+    slow = LoopPace(wall_seconds=4.0, plant_rate_hz=1000.0, plant_steps=2000,
+                    answered_steps=1000, control_steps=1000, fresh_feedback_steps=990,
+                    held_steps=2000, executor_rate_hz=4000.0)
+    assert slow.real_time_fraction == pytest.approx(0.5)
+    assert slow.answered_fraction == pytest.approx(0.5)
+    assert slow.fresh_feedback_fraction == pytest.approx(0.99)
+    assert slow.callbacks_per_step == pytest.approx(8.0)
+    assert not slow.kept_pace
+    assert slow._replace(wall_seconds=2.0, answered_steps=1990).kept_pace
+    assert json.loads(json.dumps(slow.as_dict()))['kept_pace'] is False

@@ -13,8 +13,9 @@ namespace):
   reference in ``base_link``) with each command, and ``diagnostics``
   (diagnostic_msgs/DiagnosticArray) at 1 Hz.
 
-With ``controller.trigger: feedback`` each wheel_states message triggers a control step instead
-of a timer. With ``controller.lockstep`` there is no control timer either: each wheel_states
+Off lockstep each wheel_states callback reads every state queued, and the newest valid one
+stands; with ``controller.trigger: feedback`` that callback triggers a control step instead of
+a timer. With ``controller.lockstep`` there is no control timer either: each wheel_states
 message is answered once, when the cmd_vel stamped at its time has arrived, and both stamps
 are the time.
 """
@@ -74,6 +75,11 @@ class OmniControllerNode(Node):
         self._window_steps = 0
         self._window_saturated = 0
         self._window_faults = 0
+        self._window_fresh = 0
+        #: Control steps, and those with a wheel state that came in since the step before.
+        self.control_steps = 0
+        self.fresh_feedback_steps = 0
+        self._state_is_new = False
         self._newest_state_time = -math.inf
         self._window_start = self._now()
         self._lock = threading.Lock()
@@ -96,8 +102,8 @@ class OmniControllerNode(Node):
         else:
             self.create_subscription(Twist, 'cmd_vel', self._on_twist, command_qos,
                                      callback_group=control)
-        self.create_subscription(JointState, 'wheel_states', self._on_wheel_states,
-                                 state_qos, callback_group=control)
+        self._states_subscription = self.create_subscription(
+            JointState, 'wheel_states', self._on_wheel_states, state_qos, callback_group=control)
         self._currents_publisher = self.create_publisher(Float64MultiArray,
                                                          'wheel_current_commands', command_qos)
         self._reference_publisher = None
@@ -170,24 +176,54 @@ class OmniControllerNode(Node):
             self._reject(f'cmd_vel dropped: {error}')
 
     def _on_wheel_states(self, msg: JointState, info) -> None:
+        if self._lockstep:
+            self._on_lockstep_state(msg)
+            return
+        self._take_state(msg, info)
+        # Every state waiting behind this one is read now, the newest valid one standing. The
+        # executor hands a subscription one message a pass: a backlog (a stall, or a plant
+        # that streams faster than the passes come) would stay queued, and each control step
+        # would use a state up to the queue's depth of periods old.
+        for waiting, waiting_info in self._waiting_states():
+            self._take_state(waiting, waiting_info)
+        if self._on_feedback:
+            self._on_control_timer()
+
+    def _waiting_states(self):
+        """Yield the (message, info) pairs queued on wheel_states, oldest first."""
+        subscription = self._states_subscription
+        while True:
+            with subscription.handle:
+                taken = subscription.handle.take_message(subscription.msg_type, False)
+            if taken is None:
+                return
+            yield taken
+
+    def _take_state(self, msg: JointState, info) -> None:
         try:
             _, velocities, _ = joint_state_to_arrays(msg, self._names)
             # Off lockstep the feedback is as old as its arrival: a sample that waited in the
             # queue longer than feedback_timeout (a stalled node) is no fresh feedback.
-            stamp = (time_to_seconds(msg.header.stamp) if self._lockstep
-                     else self._arrival(info))
-            if self._lockstep and stamp <= self._answered_time:
+            self._controller.set_feedback(velocities, self._arrival(info))
+        except (MessageError, ValueError) as error:
+            self._reject(f'wheel_states dropped: {error}')
+            return
+        self._state_is_new = True
+
+    def _on_lockstep_state(self, msg: JointState) -> None:
+        try:
+            _, velocities, _ = joint_state_to_arrays(msg, self._names)
+            stamp = time_to_seconds(msg.header.stamp)
+            if stamp <= self._answered_time:
                 return  # a state the plant sent again while it waited: answered already
             self._controller.set_feedback(velocities, stamp)
         except (MessageError, ValueError) as error:
             self._reject(f'wheel_states dropped: {error}')
             return
-        if self._lockstep:
-            self._newest_state_time = max(self._newest_state_time, stamp)
-            self._pending_state_time = stamp
-            self._answer_state()
-        elif self._on_feedback:
-            self._on_control_timer()
+        self._state_is_new = True
+        self._newest_state_time = max(self._newest_state_time, stamp)
+        self._pending_state_time = stamp
+        self._answer_state()
 
     def _answer_state(self) -> None:
         # Lockstep: answer the waiting state once the command for its time is in.
@@ -230,17 +266,22 @@ class OmniControllerNode(Node):
                 array_to_twist_stamped(output.reference.twist, time_now))
         self._window_steps += 1
         self._window_saturated += int(output.saturated)
+        self.control_steps += 1
+        self.fresh_feedback_steps += self._state_is_new
+        self._window_fresh += self._state_is_new
+        self._state_is_new = False
 
     def _on_diagnostics_timer(self) -> None:
         now = self._now()
         elapsed = now - self._window_start
         with self._lock:
             steps, saturated = self._window_steps, self._window_saturated
-            faults = self._window_faults
+            faults, fresh = self._window_faults, self._window_fresh
             self._window_steps = self._window_saturated = self._window_faults = 0
+            self._window_fresh = 0
         self._window_start = now
         self._diagnostics_publisher.publish(
-            self.diagnostics(steps, saturated, elapsed, now, faults=faults))
+            self.diagnostics(steps, saturated, elapsed, now, faults=faults, fresh=fresh))
 
     def period_jitter(self):
         """Return the median and 99th percentile of |wall-clock period - nominal| [s]."""
@@ -253,8 +294,13 @@ class OmniControllerNode(Node):
                 deviations[min(len(deviations) - 1, int(0.99 * len(deviations)))])
 
     def diagnostics(self, steps: int, saturated: int, elapsed: float,
-                    now: Optional[float] = None, *, faults: int = 0) -> DiagnosticArray:
-        """Return the diagnostics of a window of ``steps`` control steps over ``elapsed`` s."""
+                    now: Optional[float] = None, *, faults: int = 0,
+                    fresh: Optional[int] = None) -> DiagnosticArray:
+        """
+        Return the diagnostics of a window of ``steps`` control steps over ``elapsed`` s.
+
+        ``fresh`` of those steps had a wheel state that came in since the step before.
+        """
         controller = self._controller
         params = controller.params.controller
         feedback_ok = now is not None and controller.feedback_age(now) <= params.feedback_timeout
@@ -290,6 +336,9 @@ class OmniControllerNode(Node):
             'period_jitter_p50_us': f'{p50 * 1e6:.1f}',
             'period_jitter_p99_us': f'{p99 * 1e6:.1f}',
             'saturated_fraction': f'{saturated / steps:.4f}' if steps else '0',
+            # Below 1 the loop's delay is longer than the design's: a busy CPU, a lossy link.
+            'fresh_feedback_fraction': (f'{fresh / steps:.4f}' if steps and fresh is not None
+                                        else ''),
             'cmd_vel_timeouts': str(controller.command_timeouts),
             'feedback_timeouts': str(controller.feedback_timeouts),
             'faults': str(controller.faults),

@@ -5,7 +5,9 @@ Checks the arguments and both nodes' configurations (each node reads ``/**`` and
 block of the file, as with ``--params-file``) before anything starts, runs
 :func:`ssl_omni_sim.ros.run.run_nodes` in a ROS domain of its own and prints the report of
 :func:`ssl_omni_sim.studies.report.analyse` (or its JSON), with an optional plot and MCAP
-recording. A run that stalls or loses messages ends with exit code 1.
+recording. A run that stalls or loses messages ends with exit code 1. A real-time run also
+reports how well the loop kept its pace (:class:`~ssl_omni_sim.ros.run.LoopPace`), and warns
+when it fell behind real time.
 """
 
 import argparse
@@ -20,7 +22,8 @@ from ssl_omni_sim.cli.args import check_output
 from ssl_omni_sim.grsim.paths import format_path_report
 from ssl_omni_sim.grsim.schema import GRSIM_SCHEMA
 from ssl_omni_sim.ros.grsim_bridge import BridgeInRun
-from ssl_omni_sim.ros.run import run_domain, run_nodes
+from ssl_omni_sim.ros.run import (LoopPace, MIN_PACE_FRACTION, REALTIME_STEPS_PER_COMMAND,
+                                  run_domain, run_nodes)
 from ssl_omni_sim.studies.config import load_config
 from ssl_omni_sim.studies.report import analyse, format_report
 from ssl_omni_sim.studies.scenarios import get_scenario, require_control_steps, ScenarioError
@@ -54,27 +57,36 @@ def _command_run(arguments: argparse.Namespace) -> int:
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     domain = run_domain(arguments.domain_id)
     started = time.monotonic()
+    paces = []
+    # grSim moves its robot on the wall clock: with it the plant may not wait for commands.
+    steps_per_command = 0 if bridge is not None else REALTIME_STEPS_PER_COMMAND
     try:
         record = run_nodes(params, flat, scenario, realtime=realtime,
                            plant_flat=plant_flat, record=arguments.record, domain_id=domain,
-                           extra_nodes=bridge)
+                           extra_nodes=bridge, on_pace=paces.append,
+                           steps_per_command=steps_per_command)
     except RuntimeError as error:   # the run stalled or lost messages
         print(f'ssl_omni run: error: {error}', file=sys.stderr)
         return 1
     elapsed = time.monotonic() - started
     report = analyse(record, scenario)
     paths = bridge.node.paths.report() if bridge is not None else None
+    pace = paces[0] if paces else None
     if arguments.json:
-        json.dump({**report.as_dict(), **({'grsim': paths.as_dict()} if paths else {})},
-                  sys.stdout)
+        json.dump({**report.as_dict(), **({'grsim': paths.as_dict()} if paths else {}),
+                   **({'realtime': pace.as_dict()} if pace else {})}, sys.stdout)
         sys.stdout.write('\n')
     else:
         print(format_report(report))
         if paths is not None:
             print(format_path_report(paths))
+        if pace is not None:
+            print(format_pace(pace))
         print(f'  ({"real time" if realtime else "lockstep over DDS"} in ROS '
               f'domain {domain}: {elapsed:.1f} s wall for '
               f'{scenario.duration:g} s simulated)')
+    if pace is not None and not pace.kept_pace:
+        print(pace_warning(pace, steps_per_command), file=sys.stderr)
     if arguments.plot:
         from ssl_omni_sim.studies.plots import plot_run
         plot_run(record, scenario, arguments.plot, title=f'{arguments.config}: {scenario.name}, '
@@ -83,6 +95,30 @@ def _command_run(arguments: argparse.Namespace) -> int:
     if arguments.record:
         print(f'  recording: {arguments.record}', file=sys.stderr)
     return 0
+
+
+def format_pace(pace: LoopPace) -> str:
+    """Return the lines of a real-time run's pace."""
+    return (f'  loop pace: plant {pace.real_time_fraction:.3f} of real time ({pace.held_steps} '
+            f'steps waiting for a command), {pace.answered_fraction:.1%} of its steps with a '
+            f'new command; {pace.fresh_feedback_fraction:.1%} of {pace.control_steps} control '
+            f'steps with a new wheel state; executor {pace.executor_rate_hz:.0f} callbacks/s '
+            f'({pace.callbacks_per_step:.1f} a plant step)')
+
+
+def pace_warning(pace: LoopPace, steps_per_command: int) -> str:
+    """Return the warning of a real-time run that did not keep its pace."""
+    text = (f'ssl_omni run: warning: the loop did not keep its pace (plant '
+            f'{pace.real_time_fraction:.2f} of real time, a new command for '
+            f'{pace.answered_fraction:.0%} of its steps; below {MIN_PACE_FRACTION:g}): the one '
+            f'executor of the run served {pace.executor_rate_hz:.0f} callbacks/s, '
+            f'{pace.callbacks_per_step:.1f} a plant step; ')
+    if steps_per_command:
+        return text + (f'the plant waited rather than run a command for more than '
+                       f"{steps_per_command} steps, so the tracking is the loop's and the "
+                       "timing this machine's")
+    return text + ('the plant ran on the wall clock (grSim), and the controller did not answer '
+                   'each step: the figures show this machine, not the controller')
 
 
 def _grsim_bridge(arguments: argparse.Namespace, flat) -> Optional[BridgeInRun]:

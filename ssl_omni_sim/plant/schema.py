@@ -48,6 +48,12 @@ PLANT_SPECS: Tuple[ParamSpec, ...] = (
          'docs/plant_numerics.md). 0.1 rad/s is 3 mm/s at the rim, an estimate.', POSITIVE),
     spec('plant.command_timeout', DOUBLE, 0.1, 's',
          'No valid current command for this long means zero current (watchdog).', POSITIVE),
+    spec('plant.max_steps_per_command', INTEGER, 0, 'steps',
+         'Paced (real_time_factor > 0), at most this many steps on one current command: it waits '
+         'for the next, and simulated time falls behind the wall clock, rather than run the '
+         'robot on a command its controller has not renewed (a CPU the controller shares with '
+         'the simulation cannot starve the loop into a longer delay than it was designed '
+         'for). 0: never waits (real time).', NON_NEGATIVE),
 )
 
 
@@ -65,6 +71,7 @@ class PlantParams:
     lockstep: bool
     command_timeout: float
     coulomb_speed: float = 0.1
+    max_steps_per_command: int = 0
 
 
 def _plant_params(values: Mapping[str, Any], built: Mapping[str, Any]) -> PlantParams:

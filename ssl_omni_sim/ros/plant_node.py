@@ -79,6 +79,12 @@ class OmniPlantNode(Node):
         self._clock_msg = ClockMsg()
         self._odom_every = max(1, round(params.plant.rate_hz / params.plant.odom_rate_hz))
         self._step_count = 0
+        #: Steps a current command came in for since the step before (off lockstep).
+        self._answered_steps = 0
+        self._answered = False
+        self._steps_on_command = 0
+        self._max_steps_per_command = params.plant.max_steps_per_command
+        self._held_steps = 0
         self._last_rejection = ''
         self._pending_params: Optional[OmniParams] = None
 
@@ -109,7 +115,9 @@ class OmniPlantNode(Node):
         tick = self._wall_period if self._wall_period is not None else FREE_RUN_TICK
         if self._lockstep:
             tick = LOCKSTEP_REPEAT
-        self._wall_start = time.monotonic()
+        # Paced from the first tick, so that an executor that starts spinning late does not
+        # make the plant burst MAX_CATCH_UP_STEPS steps with no controller in the loop.
+        self._wall_start: Optional[float] = None
         self._timer = self.create_timer(tick, self._on_tick, callback_group=group,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.create_timer(DIAGNOSTICS_PERIOD, self._on_diagnostics, callback_group=group,
@@ -131,6 +139,21 @@ class OmniPlantNode(Node):
         return self._last_sample
 
     @property
+    def step_count(self) -> int:
+        """Return the steps taken since the start."""
+        return self._step_count
+
+    @property
+    def answered_steps(self) -> int:
+        """Return the steps a current command came in for since the step before them."""
+        return self._answered_steps
+
+    @property
+    def held_steps(self) -> int:
+        """Return the steps time slipped waiting for commands (plant.max_steps_per_command)."""
+        return self._held_steps
+
+    @property
     def last_rejection(self) -> str:
         """Return the text of the last dropped message ('' if none)."""
         return self._last_rejection
@@ -146,6 +169,7 @@ class OmniPlantNode(Node):
             self._last_rejection = clipped(f'wheel_current_commands dropped: {error}')
             self.get_logger().warning(self._last_rejection, throttle_duration_sec=WARN_THROTTLE)
             return
+        self._answered = True
         if self._lockstep:
             self._apply_pending_params()
             self._step_and_publish()
@@ -172,18 +196,33 @@ class OmniPlantNode(Node):
         if self._wall_period is None:
             self._step_and_publish()
             return
-        due = int((time.monotonic() - self._wall_start) / self._wall_period)
+        now = time.monotonic()
+        if self._wall_start is None:
+            self._wall_start = now - self._step_count * self._wall_period
+        due = int((now - self._wall_start) / self._wall_period)
         behind = due - self._step_count
         if behind > MAX_CATCH_UP_STEPS:
             # Stalled for long (a debugger, a suspended process): let time slip, not burst.
             self._wall_start += (behind - MAX_CATCH_UP_STEPS) * self._wall_period
             behind = MAX_CATCH_UP_STEPS
-        for _ in range(behind):
+        for step in range(behind):
+            if self._must_wait_for_command():
+                # Time slips by the steps not taken, so that they do not burst later.
+                self._wall_start += (behind - step) * self._wall_period
+                self._held_steps += behind - step
+                return
             self._step_and_publish()
+
+    def _must_wait_for_command(self) -> bool:
+        limit = self._max_steps_per_command
+        return bool(limit) and not self._answered and self._steps_on_command >= limit
 
     def _step_and_publish(self) -> None:
         sample = self._plant.step()
         self._step_count += 1
+        self._answered_steps += self._answered
+        self._steps_on_command = 1 if self._answered else self._steps_on_command + 1
+        self._answered = False
         self._floor.add(sample)
         self._publish(sample)
 

@@ -7,7 +7,10 @@ step in lockstep in simulated time (the plant advances only once the controller 
 its last state, and the controller answers with the cmd_vel stamped at that state's time), so
 a run is as fast as the round trip allows and the same configuration gives the same report to
 the last digit. ``realtime=True`` (``--realtime``) runs the nodes on their timers, paced to
-the wall clock.
+the wall clock, except that the plant waits rather than run more than
+:data:`REALTIME_STEPS_PER_COMMAND` steps on one command; its :class:`LoopPace` says how far
+simulated time fell behind: at 1 kHz the three nodes ask the executor for about eight
+callbacks a plant step, more than one Python executor serves on a small machine.
 
 :func:`run_nodes` returns the record of the topics (:mod:`ssl_omni_sim.ros.assembly`), whose
 report (:func:`ssl_omni_sim.studies.report.analyse`) is the same as for a headless run of
@@ -17,7 +20,7 @@ report (:func:`ssl_omni_sim.studies.report.analyse`) is the same as for a headle
 
 import os
 import time
-from typing import Callable, Dict, List, Optional
+from typing import Callable, Dict, List, NamedTuple, Optional
 
 from geometry_msgs.msg import TwistStamped
 from msg_adapters import (array_to_twist_stamped, float64_multi_array_to_array,
@@ -60,6 +63,65 @@ RECORD_QOS = QoSProfile(depth=100)
 STALL_TIMEOUT = 20.0
 #: In --realtime the driver re-sends cmd_vel at this simulated rate [Hz].
 REALTIME_COMMAND_RATE_HZ = 100.0
+#: In --realtime a current command drives the plant for at most this many steps; a later one
+#: makes it wait (plant.max_steps_per_command). The loop's delay then stays within what the
+#: LQR's default design (controller.lqr.delay_steps 2) and the SISO loops (3) are stable for,
+#: however busy the one executor that serves the three nodes is.
+REALTIME_STEPS_PER_COMMAND = 2
+#: A real-time run whose plant made less simulated time than this per wall-clock second, or
+#: had a new command for fewer of its steps, did not keep its pace (a bare 1 kHz sleep loop
+#: serves 0.87-0.94 of its periods on the 2-core VM of README, "Benchmarks").
+MIN_PACE_FRACTION = 0.85
+
+
+class LoopPace(NamedTuple):
+    """How a real-time run kept its pace: the counts of the plant and controller nodes."""
+
+    #: Wall-clock time the nodes ran [s], and the plant's rate [Hz].
+    wall_seconds: float
+    plant_rate_hz: float
+    #: Plant steps, and those a current command came in for since the step before.
+    plant_steps: int
+    answered_steps: int
+    #: Control steps, and those with a wheel state that came in since the step before.
+    control_steps: int
+    fresh_feedback_steps: int
+    #: Steps simulated time fell behind the wall clock, the plant waiting for a command.
+    held_steps: int
+    #: Callbacks the run's executor served a second of wall time [1/s].
+    executor_rate_hz: float
+
+    @property
+    def real_time_fraction(self) -> float:
+        """Return the simulated time the plant made per second of wall time."""
+        return self.plant_steps / (self.plant_rate_hz * self.wall_seconds)
+
+    @property
+    def answered_fraction(self) -> float:
+        """Return the share of plant steps that a new current command came in for."""
+        return self.answered_steps / max(self.plant_steps, 1)
+
+    @property
+    def fresh_feedback_fraction(self) -> float:
+        """Return the share of control steps that saw a new wheel state."""
+        return self.fresh_feedback_steps / max(self.control_steps, 1)
+
+    @property
+    def kept_pace(self) -> bool:
+        """Return whether the plant kept real time with a command a step (MIN_PACE_FRACTION)."""
+        return min(self.real_time_fraction, self.answered_fraction) >= MIN_PACE_FRACTION
+
+    @property
+    def callbacks_per_step(self) -> float:
+        """Return the callbacks the run's executor served per plant step."""
+        return self.executor_rate_hz * self.wall_seconds / max(self.plant_steps, 1)
+
+    def as_dict(self) -> Dict[str, object]:
+        """Return the counts and the fractions (JSON-ready)."""
+        return {**self._asdict(), 'real_time_fraction': self.real_time_fraction,
+                'answered_fraction': self.answered_fraction,
+                'fresh_feedback_fraction': self.fresh_feedback_fraction,
+                'callbacks_per_step': self.callbacks_per_step, 'kept_pace': self.kept_pace}
 
 
 class ScenarioDriver(Node):
@@ -211,7 +273,9 @@ def run_domain(requested: Optional[int] = None) -> int:
 def run_nodes(params: OmniParams, flat: Dict[str, object], scenario: Scenario, *,
               realtime: bool = False, plant_flat: Optional[Dict[str, object]] = None,
               record: Optional[str] = None, domain_id: Optional[int] = None,
-              extra_nodes: Optional[Callable[[Context], List[Node]]] = None) -> RunRecord:
+              extra_nodes: Optional[Callable[[Context], List[Node]]] = None,
+              on_pace: Optional[Callable[[LoopPace], None]] = None,
+              steps_per_command: int = REALTIME_STEPS_PER_COMMAND) -> RunRecord:
     """
     Run ``scenario`` with the two nodes over DDS; return the record built from the topics.
 
@@ -219,11 +283,16 @@ def run_nodes(params: OmniParams, flat: Dict[str, object], scenario: Scenario, *
     overrides); ``plant_flat`` gives the plant other robot values. The nodes meet in ROS
     domain :func:`run_domain` (``domain_id``). ``extra_nodes(context)`` builds more nodes
     for the same executor (``--grsim``: the bridge), destroyed after the run like the others.
+    With ``realtime``, a command drives the plant for at most ``steps_per_command`` steps (0:
+    the plant keeps the wall clock whatever the controller does, as grSim needs), and
+    ``on_pace`` is given the run's :class:`LoopPace`.
     """
     plant_flat = dict(plant_flat or flat)
-    plant_flat['plant.odom_rate_hz'] = plant_flat.get('plant.rate_hz', params.plant.rate_hz)
+    plant_rate = float(plant_flat.get('plant.rate_hz', params.plant.rate_hz))
+    plant_flat['plant.odom_rate_hz'] = plant_rate
     if realtime:
         plant_flat['plant.real_time_factor'] = 1.0
+        plant_flat['plant.max_steps_per_command'] = steps_per_command
     lockstep = not realtime
     recorder = McapRecorder(record, TOPICS) if record else None
     context = Context()
@@ -243,13 +312,13 @@ def run_nodes(params: OmniParams, flat: Dict[str, object], scenario: Scenario, *
         executor = SingleThreadedExecutor(context=context)
         for node in nodes:
             executor.add_node(node)
-        last_progress, last_time = time.monotonic(), -1.0
-        while not driver.finished:
-            executor.spin_once(timeout_sec=0.05)
-            if driver.sim_time != last_time:
-                last_progress, last_time = time.monotonic(), driver.sim_time
-            elif time.monotonic() - last_progress > STALL_TIMEOUT:
-                raise RuntimeError(f'the run stalled at t = {driver.sim_time:.3f} s')
+        started = time.monotonic()
+        spins = _spin_until_finished(executor, driver)
+        wall = time.monotonic() - started
+        if realtime and on_pace is not None:
+            on_pace(LoopPace(wall, plant_rate, plant.step_count, plant.answered_steps,
+                             controller.control_steps, controller.fresh_feedback_steps,
+                             plant.held_steps, spins / wall))
         result = assemble_record(driver, params, scenario, plant.last_sample, exact=lockstep)
         executor.shutdown()
         return result
@@ -259,3 +328,16 @@ def run_nodes(params: OmniParams, flat: Dict[str, object], scenario: Scenario, *
         rclpy.try_shutdown(context=context)
         if recorder is not None:
             recorder.close()
+
+
+def _spin_until_finished(executor: SingleThreadedExecutor, driver: ScenarioDriver) -> int:
+    """Spin until the scenario's end has come in; return the spins (a callback each)."""
+    last_progress, last_time, spins = time.monotonic(), -1.0, 0
+    while not driver.finished:
+        executor.spin_once(timeout_sec=0.05)
+        spins += 1
+        if driver.sim_time != last_time:
+            last_progress, last_time = time.monotonic(), driver.sim_time
+        elif time.monotonic() - last_progress > STALL_TIMEOUT:
+            raise RuntimeError(f'the run stalled at t = {driver.sim_time:.3f} s')
+    return spins
