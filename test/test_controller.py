@@ -597,5 +597,5 @@ def test_the_shapers_float_velocity_product_is_e3s():
     _, model = make(**{'robot.com_offset': [0.01, -0.02]})
     shaper = ReferenceShaper(model, _limits(model))
     for twist in ((1.0, -0.5, 3.0), (0.0, 2.0, -7.0), (-1.2, 0.3, 0.0)):
-        assert_allclose(shaper._velocity_product(twist),
+        assert_allclose(shaper.velocity_product(twist),
                         velocity_product_body(np.array(twist), 2.5, (0.01, -0.02)), rtol=1e-14)
