@@ -41,6 +41,27 @@ class ContactError(ArithmeticError):
     """The floor's forces would tip the robot over: ``I - P T`` is (nearly) singular."""
 
 
+def horizontal_force(coefficients, mu: float) -> tuple:
+    """
+    Return the floor's horizontal force F_h [N] and (I - P T)⁻¹, both as float tuples.
+
+    ``coefficients`` are ``[x00, x01, x10, x11, b0, b1]``: the 2 x 2 map P T of the loads'
+    transfer through the contact forces and the force of the static loads, so that
+    ``(I - P T) F_h = b`` (the loads solved with the acceleration they produce). A
+    determinant at or below :data:`TIPPING_DETERMINANT` means the contact forces would tip
+    the robot over: :class:`ContactError`, naming ``mu`` (floor.mu).
+    """
+    x00, x01, x10, x11, b0, b1 = coefficients
+    a, b, c, d = 1.0 - x00, -x01, -x10, 1.0 - x11
+    determinant = a * d - b * c
+    if not determinant > TIPPING_DETERMINANT:
+        raise ContactError(f'the floor forces would tip the robot over (det(I - P T) = '
+                           f'{determinant:.3g}): floor.mu {mu:g} times floor.cm_height is '
+                           'too large for this layout')
+    inverse = (d / determinant, -b / determinant, -c / determinant, a / determinant)
+    return (inverse[0] * b0 + inverse[1] * b1, inverse[2] * b0 + inverse[3] * b1), inverse
+
+
 class ContactState(NamedTuple):
     """
     The contact of every wheel at one state, n wheels, base_link axes.
@@ -160,15 +181,7 @@ class FloorContact(Effect):
         """Return ([s; u], q, N, lifted or None, F_h as floats, (I - P T)⁻¹ as floats)."""
         speeds = self._slip_map.dot(velocity)
         q = np.tanh(speeds * self._inverse_slip_velocity)
-        x00, x01, x10, x11, b0, b1 = self._load_map.dot(q).tolist()
-        a, b, c, d = 1.0 - x00, -x01, -x10, 1.0 - x11
-        determinant = a * d - b * c
-        if not determinant > TIPPING_DETERMINANT:
-            raise ContactError(f'the floor forces would tip the robot over (det(I - P T) = '
-                               f'{determinant:.3g}): floor.mu {self.mu:g} times '
-                               f'floor.cm_height is too large for this layout')
-        inverse = (d / determinant, -b / determinant, -c / determinant, a / determinant)
-        force = (inverse[0] * b0 + inverse[1] * b1, inverse[2] * b0 + inverse[3] * b1)
+        force, inverse = horizontal_force(self._load_map.dot(q).tolist(), self.mu)
         loads = self.static_loads + self.transfer.dot(force)
         lifted = None
         if loads.min() < 0.0:

@@ -3,7 +3,9 @@ The base dynamics of ``plant.model: traction``: wheels and body, each with its o
 
 The wheels and the body are coupled only through the floor's contact forces
 (:class:`~ssl_omni_sim.plant.effects.floor_contact.FloorContact`); this effect holds their
-inertias and the wheels' viscous friction (issue 10, docs/plant_numerics.md).
+inertias and the wheels' viscous friction, the latter as every base dynamics has it
+(:class:`~ssl_omni_sim.plant.effects.wheel_dynamics.ViscousWheels`; issue 10,
+docs/plant_numerics.md).
 """
 
 from typing import Sequence
@@ -11,11 +13,11 @@ from typing import Sequence
 import numpy as np
 
 from ssl_omni_control.model.dynamics import OmniModel
-from ssl_omni_sim.plant.effects.base import Effect, Mode
+from ssl_omni_sim.plant.effects.wheel_dynamics import ViscousWheels
 from ssl_omni_sim.plant.layout import StateBlock, StateKind
 
 
-class TractionDynamics(Effect):
+class TractionDynamics(ViscousWheels):
     """
     ``J_eq omega_i' = -B_eq omega_i + Σ tau``, ``D v_r' = Σ F_r``, ``theta' = omega_w``.
 
@@ -68,35 +70,6 @@ class TractionDynamics(Effect):
                 StateBlock('body_twist', 3, StateKind.VELOCITY, 'm/s, m/s, rad/s'),
                 StateBlock('wheel_angles', n, StateKind.COORDINATE, 'rad'),
                 StateBlock('friction_loss', 1, StateKind.INTEGRAL, 'J'))
-
-    def bind(self, layout) -> None:
-        """Keep the slices of the wheel speeds, the twist, the angles and the book."""
-        super().bind(layout)
-        self._speeds, self._angles = layout['wheel_speeds'], layout['wheel_angles']
-        self._twist = layout['body_twist']
-        self._friction = layout['friction_loss'].start
-        rows = np.arange(self.count)
-        self._speed_rows = rows + self._speeds.start
-        self._angle_rows = rows + self._angles.start
-
-    def add_force(self, state: np.ndarray, command: np.ndarray, mode: Mode,
-                  out: np.ndarray) -> None:
-        """Add ``-B_eq omega_w`` [N*m] to the speeds' rows and ``omega_w`` to the angles'."""
-        speeds = state[self._speeds]
-        out[self._speeds] -= self.damping * speeds
-        out[self._angles] += speeds
-
-    def add_jacobian(self, state: np.ndarray, command: np.ndarray, mode: Mode,
-                     out: np.ndarray) -> None:
-        """Add ``-B_eq`` on the speeds' diagonal and ``d theta' / d omega = I``."""
-        out[self._speed_rows, self._speed_rows] -= self.damping
-        out[self._angle_rows, self._speed_rows] += 1.0
-
-    def add_integrands(self, state: np.ndarray, command: np.ndarray, mode: Mode,
-                       out: np.ndarray) -> None:
-        """Add the viscous friction power ``B_eq |omega_w|²`` [W] to ``friction_loss``."""
-        speeds = state[self._speeds]
-        out[self._friction] += self.damping * (speeds * speeds).sum(axis=0)
 
     def kinetic_energy(self, speeds: np.ndarray, twist: np.ndarray) -> float:
         """Return ``½ J_eq |omega_w|² + ½ v_rᵀ D v_r`` [J]."""

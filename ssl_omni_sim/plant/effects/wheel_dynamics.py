@@ -9,7 +9,45 @@ from ssl_omni_sim.plant.effects.base import Effect, LinearPart, Mode
 from ssl_omni_sim.plant.layout import StateBlock, StateKind
 
 
-class WheelDynamics(Effect):
+class ViscousWheels(Effect):
+    """
+    What every base dynamics does with the wheels: ``-B_eq omega_w``, ``theta' = omega_w``.
+
+    The viscous friction of motors and wheels (eqs. 17-20) on the ``wheel_speeds`` rows, the
+    angles' rates, and the friction power ``B_eq |omega_w|²`` [W] on the ``friction_loss``
+    book; a subclass sets ``count`` and ``damping`` (B_eq) and declares those blocks.
+    """
+
+    def bind(self, layout) -> None:
+        """Keep the slices of the wheel speeds, angles and the friction book."""
+        super().bind(layout)
+        self._speeds, self._angles = layout['wheel_speeds'], layout['wheel_angles']
+        self._friction = layout['friction_loss'].start
+        rows = np.arange(self.count)
+        self._speed_rows = rows + self._speeds.start
+        self._angle_rows = rows + self._angles.start
+
+    def add_force(self, state: np.ndarray, command: np.ndarray, mode: Mode,
+                  out: np.ndarray) -> None:
+        """Add ``-B_eq omega_w`` [N*m] to the speeds' rows and ``omega_w`` to the angles'."""
+        speeds = state[self._speeds]
+        out[self._speeds] -= self.damping * speeds
+        out[self._angles] += speeds
+
+    def add_jacobian(self, state: np.ndarray, command: np.ndarray, mode: Mode,
+                     out: np.ndarray) -> None:
+        """Add ``-B_eq`` on the speeds' diagonal and ``d theta' / d omega = I``."""
+        out[self._speed_rows, self._speed_rows] -= self.damping
+        out[self._angle_rows, self._speed_rows] += 1.0
+
+    def add_integrands(self, state: np.ndarray, command: np.ndarray, mode: Mode,
+                       out: np.ndarray) -> None:
+        """Add the viscous friction power ``B_eq |omega_w|²`` [W] to ``friction_loss``."""
+        speeds = state[self._speeds]
+        out[self._friction] += self.damping * (speeds * speeds).sum(axis=0)
+
+
+class WheelDynamics(ViscousWheels):
     """
     ``H_j omega_w' = -C_j omega_w + sum of torques``, ``theta' = omega_w`` (eq. 21).
 
@@ -47,32 +85,6 @@ class WheelDynamics(Effect):
         return (StateBlock('wheel_speeds', n, StateKind.VELOCITY, 'rad/s'),
                 StateBlock('wheel_angles', n, StateKind.COORDINATE, 'rad'),
                 StateBlock('friction_loss', 1, StateKind.INTEGRAL, 'J'))
-
-    def bind(self, layout) -> None:
-        """Keep the slices of the wheel speeds, angles and the friction book."""
-        super().bind(layout)
-        self._speeds, self._angles = layout['wheel_speeds'], layout['wheel_angles']
-        self._friction = layout['friction_loss'].start
-
-    def add_force(self, state: np.ndarray, command: np.ndarray, mode: Mode,
-                  out: np.ndarray) -> None:
-        """Add ``-B_eq omega_w`` [N*m] to the speeds' rows and ``omega_w`` to the angles'."""
-        speeds = state[self._speeds]
-        out[self._speeds] -= self.damping * speeds
-        out[self._angles] += speeds
-
-    def add_jacobian(self, state: np.ndarray, command: np.ndarray, mode: Mode,
-                     out: np.ndarray) -> None:
-        """Add ``-B_eq`` on the speeds' diagonal and ``d theta' / d omega = I``."""
-        rows = np.arange(self._speeds.start, self._speeds.stop)
-        out[rows, rows] -= self.damping
-        out[rows + (self._angles.start - self._speeds.start), rows] += 1.0
-
-    def add_integrands(self, state: np.ndarray, command: np.ndarray, mode: Mode,
-                       out: np.ndarray) -> None:
-        """Add the viscous friction power ``B_eq |omega_w|²`` [W] to ``friction_loss``."""
-        speeds = state[self._speeds]
-        out[self._friction] += self.damping * (speeds * speeds).sum(axis=0)
 
     def linear_part(self, mode: Mode) -> LinearPart:
         """Return ``damping = B_eq`` per wheel, no input, the friction power's form."""

@@ -28,8 +28,7 @@ import numpy as np
 
 from ssl_omni_sim.plant.effects.driver import MotorDriver
 from ssl_omni_sim.plant.effects.dry_friction import DryFriction
-from ssl_omni_sim.plant.effects.floor_contact import (ContactError, FloorContact,
-                                                      TIPPING_DETERMINANT)
+from ssl_omni_sim.plant.effects.floor_contact import FloorContact, horizontal_force
 from ssl_omni_sim.plant.effects.traction_dynamics import TractionDynamics
 from ssl_omni_sim.plant.effects.velocity_product import BodyVelocityProduct
 from ssl_omni_sim.plant.integrators.rosenbrock import Evaluation
@@ -102,6 +101,7 @@ class TractionRates:
         self._scaled_accelerations = self._accelerations * contact._coefficients
         self._dissipation_weights = contact._coefficients * contact._signs * sigma
         self._load_map = contact._load_map
+        self._mu = contact.mu
         self._first, self._second = contact._cross_by_force
         self._static_force_map = contact._static_force_map
         twice = contact._twice
@@ -179,15 +179,7 @@ class TractionRates:
             return self._contact
         scaled = self._scaled_slip_map.dot(z)
         q = np.tanh(scaled)
-        x00, x01, x10, x11, b0, b1 = self._load_map.dot(q).tolist()
-        a, b, c, d = 1.0 - x00, -x01, -x10, 1.0 - x11
-        determinant = a * d - b * c
-        if not determinant > TIPPING_DETERMINANT:
-            raise ContactError(f'the floor forces would tip the robot over (det(I - P T) = '
-                               f'{determinant:.3g}): floor.mu times floor.cm_height is too '
-                               'large for this layout')
-        inverse = (d / determinant, -b / determinant, -c / determinant, a / determinant)
-        force = (inverse[0] * b0 + inverse[1] * b1, inverse[2] * b0 + inverse[3] * b1)
+        force, inverse = horizontal_force(self._load_map.dot(q).tolist(), self._mu)
         loads = self._loads_map.dot((1.0, force[0], force[1]))
         lifted = None
         if min(loads.tolist()) < 0.0:
