@@ -205,14 +205,19 @@ def test_realtime_run_tracks_as_the_lockstep_run_does(tmp_path):
         assert 'warning: the loop did not keep its pace' in realtime.stderr
 
 
-def test_plant_block_gives_the_plant_other_robot_values(tmp_path):
-    """An omni_plant: block in the file gives the plant its own mass, as --params-file does."""
+def _with_plant_block(tmp_path, block):
+    """Write the short scenario and the report config with an ``omni_plant:`` block."""
     scenario_path = tmp_path / 'short.yaml'
     scenario_path.write_text(SCENARIO)
     text = open(REPORT_CONFIG, encoding='utf-8').read()
-    text += 'omni_plant:\n  ros__parameters:\n    robot:\n      mass: 3.5\n'
-    config = tmp_path / 'heavy_plant.yaml'
-    config.write_text(text)
+    config = tmp_path / 'plant_block.yaml'
+    config.write_text(text + f'omni_plant:\n  ros__parameters:\n    {block}\n')
+    return scenario_path, config
+
+
+def test_plant_block_gives_the_plant_other_robot_values(tmp_path):
+    """An omni_plant: block in the file gives the plant its own mass, as --params-file does."""
+    scenario_path, config = _with_plant_block(tmp_path, 'robot:\n      mass: 3.5')
     result = _run('--config', str(config), '--scenario', str(scenario_path), '--json')
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)
@@ -294,12 +299,7 @@ def test_a_traction_run_reports_the_slip_the_headless_run_does(tmp_path):
     Over DDS the slip comes from ground_truth and the measured wheel speeds
     (s = r omega - M v_true), headless from the plant's own samples: two paths, one figure.
     """
-    scenario_path = tmp_path / 'short.yaml'
-    scenario_path.write_text(SCENARIO)
-    text = open(REPORT_CONFIG, encoding='utf-8').read()
-    text += 'omni_plant:\n  ros__parameters:\n    plant:\n      model: traction\n'
-    config = tmp_path / 'traction.yaml'
-    config.write_text(text)
+    scenario_path, config = _with_plant_block(tmp_path, 'plant:\n      model: traction')
     result = _run('--config', str(config), '--scenario', str(scenario_path), '--json')
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)
