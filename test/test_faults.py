@@ -38,6 +38,13 @@ from std_msgs.msg import Float64MultiArray
 pytestmark = pytest.mark.ros
 
 CONFIG = config_path('itandroids_ss.yaml')
+#: The plant takes at most two steps on one command, then waits for the next (at most
+#: plant.command_timeout of wall time): on a loaded 2-core machine the controller's process is
+#: descheduled for tens of ms at times, and a plant that ran on meanwhile would drive the
+#: robot on a stale command for a delay far past the one the LQR is designed for (the loop
+#: rings at 26 rad/s). This is what ``ssl_omni run --realtime`` does; what is tested here is
+#: what the nodes do when the other one dies or comes back.
+PLANT_PARAMETERS = {'plant.max_steps_per_command': 2}
 #: The defaults of the schema (ssl_omni_control/params.py), which the config keeps.
 FEEDBACK_TIMEOUT = 0.05
 CONTROL_PERIOD = 1e-3
@@ -146,7 +153,7 @@ def _stamp_and_effort(msg: JointState):
 
 def _diagnostic(msg: DiagnosticArray):
     status = msg.status[0]
-    return status.level, status.message
+    return status.level, status.message, status.name
 
 
 def _within(twist) -> bool:
@@ -201,7 +208,8 @@ def wait_for_tracking(executor, observer: Observer, start: float) -> float:
     """Spin until the odom tracks the command from ``start`` on; return when it began."""
     assert spin(executor, observer, lambda: tracking_since(observer.odom, start) is not None,
                 START_TIMEOUT), (
-        f'no tracking: last odom {observer.odom[-1][2] if observer.odom else None}')
+        f'no tracking: last odom {observer.odom[-1][2] if observer.odom else None}; '
+        f'{graph(observer)}')
     return tracking_since(observer.odom, start)
 
 
@@ -218,9 +226,17 @@ def wait_for_recovery(executor, observer: Observer, process: NodeProcess, record
         return first_after(records, process.started_wall, driving)
 
     assert spin(executor, observer, lambda: closed() is not None, START_TIMEOUT), (
-        f'the loop did not close again: {process.output()[-2000:]}')
+        f'the loop did not close again: {graph(observer)}\n{process.output()[-2000:]}')
     tracked = wait_for_tracking(executor, observer, closed()[0])
     return closed()[0], tracked
+
+
+def graph(observer: Observer) -> str:
+    """Return what the test node sees of the graph and the last diagnostics (for failures)."""
+    topics = ('cmd_vel', 'wheel_states', 'wheel_current_commands', 'odom')
+    ends = ', '.join(f'{topic} {observer.count_publishers(topic)} pub / '
+                     f'{observer.count_subscribers(topic)} sub' for topic in topics)
+    return f'graph: {ends}; last diagnostics {observer.diagnostics[-4:]}'
 
 
 def restart_figures(process: NodeProcess, observer: Observer, ready_text: str,
@@ -279,7 +295,7 @@ def _stop_all(*processes) -> dict:
 
 def test_plant_killed_then_restarted():
     """SIGKILL of the plant: zero current within the feedback timeout, ERROR, recovery."""
-    plant = NodeProcess('omni_plant', CONFIG)
+    plant = NodeProcess('omni_plant', CONFIG, PLANT_PARAMETERS)
     controller = NodeProcess('omni_controller', CONFIG)
     restarted = None
     try:
@@ -312,7 +328,7 @@ def test_plant_killed_then_restarted():
                 first_zero = _first_zero(observer.commands, killed, zero)
                 _check_survivor(controller)
 
-                restarted = NodeProcess('omni_plant', CONFIG)
+                restarted = NodeProcess('omni_plant', CONFIG, PLANT_PARAMETERS)
                 closed, tracked = wait_for_recovery(executor, observer, restarted,
                                                     observer.commands, lambda value: value > 0.0)
                 figures = restart_figures(restarted, observer, 'plant (', closed, tracked)
@@ -341,7 +357,7 @@ def test_plant_killed_then_restarted():
 
 def test_controller_killed_then_restarted():
     """SIGKILL of the controller: the plant's watchdog zeroes the current; recovery."""
-    plant = NodeProcess('omni_plant', CONFIG)
+    plant = NodeProcess('omni_plant', CONFIG, PLANT_PARAMETERS)
     controller = NodeProcess('omni_controller', CONFIG)
     restarted = None
     try:

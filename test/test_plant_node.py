@@ -83,8 +83,11 @@ def test_forward_currents_drive_forward(running):
     assert np.sign(state.velocity).tolist() == [-1.0, -1.0, 1.0, 1.0]
     assert_allclose(np.abs(state.effort), 2.0, rtol=1e-9)
     # Simulated time advances by exactly 1 ms a step, and messages carry it.
-    stamps = [_stamp(msg.clock) for msg in peer.clock[-20:]]
-    assert_allclose(np.diff(stamps), 1e-3, rtol=0, atol=1e-9)
+    # /clock keeps one sample (ROS's clock QoS): a reader that lags skips some, so the stamps
+    # it sees are whole steps apart, increasing.
+    steps = np.diff([_stamp(msg.clock) for msg in peer.clock[-20:]]) / 1e-3
+    assert_allclose(steps, np.round(steps), rtol=0, atol=1e-6)
+    assert min(steps) >= 1
     state_time = _stamp(state.header.stamp)
     assert state_time * 1e3 == pytest.approx(round(state_time * 1e3), abs=1e-6)
     odom_stamps = [_stamp(msg.header.stamp) for msg in peer.odometry[-5:]]
@@ -134,8 +137,10 @@ def test_real_time_plant_never_runs_ahead_of_the_wall_clock():
         with executor_with(context, node, peer) as executor:
             assert spin_until(executor, lambda: len(peer.clock) >= 50, timeout=30.0)
             simulated, elapsed = node.plant.time, time.monotonic() - started
-    stamps = [_stamp(msg.clock) for msg in peer.clock[-20:]]
-    assert_allclose(np.diff(stamps), 1e-3, rtol=0, atol=1e-9)
+    # Whole steps apart (a reader that lags skips some of the catch-up steps).
+    steps = np.diff([_stamp(msg.clock) for msg in peer.clock[-20:]]) / 1e-3
+    assert_allclose(steps, np.round(steps), rtol=0, atol=1e-6)
+    assert min(steps) >= 1
     assert 0.0 < simulated <= elapsed + 1e-3
 
 
@@ -198,12 +203,13 @@ def test_a_paced_plant_waits_for_a_command_after_max_steps_per_command():
     With plant.max_steps_per_command 2 the plant takes two steps on a command, then waits.
 
     Simulated time falls behind the wall clock (held_steps) instead of running the robot on a
-    command no controller renewed; each command buys two more steps.
+    command no controller renewed; each command buys two more steps. (A wait lasts at most
+    plant.command_timeout of wall-clock time, 60 s here.)
     """
     with ros_context() as context:
         node = OmniPlantNode(context=context, cli_args=[
             '--ros-args', '--params-file', REPORT_CONFIG, '-p', 'plant.real_time_factor:=1.0',
-            '-p', 'plant.max_steps_per_command:=2'])
+            '-p', 'plant.max_steps_per_command:=2', '-p', 'plant.command_timeout:=60.0'])
         peer = Peer(context=context)
         with executor_with(context, node, peer) as executor:
             assert spin_until(executor, lambda: node.held_steps > 50, timeout=30.0)
@@ -214,6 +220,43 @@ def test_a_paced_plant_waits_for_a_command_after_max_steps_per_command():
             assert spin_until(executor, lambda: node.step_count == 4)
             spin_until(executor, lambda: False, timeout=0.1)
             assert node.step_count == 4 and node.answered_steps == 1
+
+
+def test_a_wait_for_a_command_ends_after_the_command_timeout_with_zero_current():
+    """
+    A controller that stops: the plant waits plant.command_timeout (wall clock), then runs.
+
+    The watchdog trips when the wait ends, not command_timeout of simulated time later: the
+    current applied from then on is zero although the last command asked 2 A and only two
+    steps of simulated time passed on it.
+    """
+    timeout = 0.3
+    with ros_context() as context:
+        node = OmniPlantNode(context=context, cli_args=[
+            '--ros-args', '--params-file', REPORT_CONFIG, '-p', 'plant.real_time_factor:=1.0',
+            '-p', 'plant.max_steps_per_command:=2', '-p', f'plant.command_timeout:={timeout}'])
+        peer = Peer(context=context)
+        with executor_with(context, node, peer) as executor:
+            assert spin_until(executor, lambda: node.count_publishers(
+                'wheel_current_commands') > 0)
+            # Past the start's own wait (the plant runs free then), a command:
+            assert spin_until(executor, lambda: node.step_count > 400, timeout=30.0)
+            held = node.held_steps
+            peer.command([2.0] * 4)
+            assert spin_until(executor, lambda: node.answered_steps == 1)
+            sent = time.monotonic()
+            assert max(node.last_sample.applied_currents) == 2.0
+            assert spin_until(executor, lambda: node.held_steps > held)
+            waiting = node.step_count
+            assert spin_until(executor, lambda: node.step_count > waiting)
+            waited = time.monotonic() - sent
+            assert node.last_sample.applied_currents.tolist() == [0.0] * 4
+            spin_until(executor, lambda: False, timeout=0.2)
+    # Two steps on 2 A, then the wait: about timeout / period steps held, then free again.
+    assert 0.8 * timeout <= waited
+    assert node.held_steps - held >= 0.5 * timeout / 1e-3
+    assert node.step_count > waiting + 50
+    assert node.answered_steps == 1
 
 
 def test_without_max_steps_per_command_the_plant_runs_on_the_wall_clock():

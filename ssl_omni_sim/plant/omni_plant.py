@@ -544,6 +544,16 @@ class OmniPlant:
         self._requested = values
         self._command_step = self._step_index
 
+    def expire_command(self) -> None:
+        """
+        Trip the watchdog now: zero current from the next step until a newer command.
+
+        For a caller that knows the command is stale before ``plant.command_timeout`` of
+        simulated time has passed: the node, when it waited that long on the wall clock for a
+        command that did not come (``plant.max_steps_per_command``).
+        """
+        self._command = None
+
     def _clamp(self, values: List[float]) -> List[float]:
         """Return finite ``values`` [A] clamped to ``±motor.max_current``."""
         high = self._max_current

@@ -53,7 +53,9 @@ PLANT_SPECS: Tuple[ParamSpec, ...] = (
          'for the next, and simulated time falls behind the wall clock, rather than run the '
          'robot on a command its controller has not renewed (a CPU the controller shares with '
          'the simulation cannot starve the loop into a longer delay than it was designed '
-         'for). 0: never waits (real time).', NON_NEGATIVE),
+         'for). A wait ends after plant.command_timeout of wall-clock time since the last '
+         'command: the watchdog zeroes the current and the plant runs on the wall clock '
+         'until a command comes in. 0: never waits (real time).', NON_NEGATIVE),
 )
 
 

@@ -87,6 +87,8 @@ class OmniPlantNode(Node):
         self._answered = False
         self._steps_on_command = 0
         self._max_steps_per_command = params.plant.max_steps_per_command
+        #: Wall-clock time of the last valid command (a wait for one ends after the timeout).
+        self._command_wall = time.monotonic()
         self._held_steps = 0
         self._last_rejection = ''
         self._pending_params: Optional[OmniParams] = None
@@ -173,6 +175,7 @@ class OmniPlantNode(Node):
             self.get_logger().warning(self._last_rejection, throttle_duration_sec=WARN_THROTTLE)
             return
         self._answered = True
+        self._command_wall = time.monotonic()
         if self._lockstep:
             self._apply_pending_params()
             self._step_and_publish()
@@ -217,8 +220,21 @@ class OmniPlantNode(Node):
             self._step_and_publish()
 
     def _must_wait_for_command(self) -> bool:
+        """
+        Return whether the next step waits for a command (``plant.max_steps_per_command``).
+
+        It waits at most ``plant.command_timeout`` of wall-clock time since the last command:
+        then the controller is gone, not late. The watchdog zeroes the current at once and the
+        plant runs on the wall clock again, as it does without the limit, until a command
+        comes in.
+        """
         limit = self._max_steps_per_command
-        return bool(limit) and not self._answered and self._steps_on_command >= limit
+        if not limit or self._answered or self._steps_on_command < limit:
+            return False
+        if time.monotonic() - self._command_wall < self._plant.params.plant.command_timeout:
+            return True
+        self._plant.expire_command()
+        return False
 
     def _step_and_publish(self) -> None:
         sample = self._plant.step()
