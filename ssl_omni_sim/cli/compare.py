@@ -3,8 +3,9 @@
 
 The study is :mod:`ssl_omni_sim.studies.compare`: every run is planned and validated
 (:func:`~ssl_omni_sim.studies.compare.plan_study`) before the engine starts ``--jobs`` worker
-processes; then the table, the coupling and the recommendation are printed (or one JSON
-object), and the plot written to ``--plot``.
+processes (``--engine``: the batched core where it takes the runs, one stderr line naming what
+ran on the single-robot runner and why); then the table, the coupling and the recommendation
+are printed (or one JSON object), and the plot written to ``--plot``.
 """
 
 import argparse
@@ -19,8 +20,9 @@ from ssl_omni_sim.studies.compare import (coupling_summary, DEFAULT_LQR_DELAY_ST
                                           DEFAULT_PLANT_MODEL, DEFAULT_SCENARIOS,
                                           FEEDFORWARD_CHOICES, format_study, plan_study,
                                           plot_study, recommend, run_study, Setting,
-                                          setting_text, study_json)
+                                          setting_text, study_json, study_outcomes)
 from ssl_omni_sim.studies.config import load_config, STUDY_SCHEMA
+from ssl_omni_sim.studies.engine import engine_note, ENGINES
 from ssl_omni_sim.studies.scenarios import get_scenario, Scenario
 from ssl_omni_sim.studies.sweep import DEFAULT_POINTS
 
@@ -44,7 +46,11 @@ def run_compare_command(arguments: argparse.Namespace) -> int:
                       setting=setting, vary=arguments.vary, points=arguments.points,
                       source=arguments.config)
     with progress_bar(len(plan.tasks), 'compare', arguments.quiet) as bar:
-        study = run_study(plan, jobs=arguments.jobs, progress=bar.update)
+        study = run_study(plan, jobs=arguments.jobs, progress=bar.update,
+                          engine=arguments.engine)
+    note = engine_note(study_outcomes(study))
+    if note:
+        print(f'ssl_omni compare: {note}', file=sys.stderr)
     coupling = coupling_summary(study[0].coupling)
     recommendation = recommend(study[0].summary, coupling,
                                [scenario.name for scenario in scenarios.values()])
@@ -100,6 +106,11 @@ def add_parser(commands) -> argparse.ArgumentParser:
     parser.add_argument('--json', action='store_true', help='print one JSON object')
     parser.add_argument('--jobs', type=positive_int, default=os.cpu_count() or 1, metavar='N',
                         help='worker processes (default: every core, %(default)s)')
+    parser.add_argument('--engine', choices=ENGINES, default='auto',
+                        help='closed loops on the batched core (batch; auto: not for fewer '
+                             'than a few runs of a scenario) or one at a time (single); runs '
+                             'the batch refuses (the default rigid_body plant) run single, '
+                             'said on stderr (default auto)')
     parser.add_argument('--quiet', action='store_true', help='no progress bar')
     parser.set_defaults(handler=run_compare_command)
     return parser

@@ -3,8 +3,10 @@
 
 Each ``--param NAME=LO:HI[:STEP]`` is a range of :mod:`ssl_omni_sim.studies.sweep`; every
 variant of their grid is validated before any run starts, then run by the engine
-(:func:`~ssl_omni_sim.studies.engine.evaluate`, ``--jobs`` worker processes), one CSV row per
-variant on standard output or in ``--out``, with a plot in ``--plot``.
+(:func:`~ssl_omni_sim.studies.engine.evaluate`, ``--jobs`` worker processes; ``--engine``:
+the batched core where it can, the single-robot runner for the rest, one stderr line saying
+which and why), one CSV row per variant on standard output or in ``--out``, with a plot in
+``--plot``.
 """
 
 import argparse
@@ -15,7 +17,7 @@ import time
 from ssl_omni_sim.cli.args import (check_output, finite_positive, positive_int,
                                    progress_bar, range_argument)
 from ssl_omni_sim.studies.config import load_config
-from ssl_omni_sim.studies.engine import describe, evaluate, validate
+from ssl_omni_sim.studies.engine import describe, engine_note, ENGINES, evaluate, validate
 from ssl_omni_sim.studies.scenarios import get_scenario
 from ssl_omni_sim.studies.sweep import (columns, csv_text, DEFAULT_MU, DEFAULT_POINTS, grid,
                                         plot_sweep, rows_of)
@@ -38,7 +40,8 @@ def run_sweep_command(arguments: argparse.Namespace) -> int:
     with progress_bar(len(variants), 'sweep', arguments.quiet) as bar:
         outcomes = evaluate(base, {scenario.name: scenario},
                             [(overrides, scenario.name) for overrides in variants],
-                            jobs=arguments.jobs, mu=arguments.mu, progress=bar.update)
+                            jobs=arguments.jobs, mu=arguments.mu, progress=bar.update,
+                            engine=arguments.engine)
     elapsed = time.perf_counter() - started
     text = csv_text(columns(arguments.param), rows_of(variants, outcomes))
     if arguments.out:
@@ -53,10 +56,15 @@ def run_sweep_command(arguments: argparse.Namespace) -> int:
                          f'{scenario.name} ({scenario.duration:g} s), floor mu = '
                          f'{arguments.mu:g}')
     failed = [outcome for outcome in outcomes if outcome.error]
+    batched = sum(outcome.engine == 'batch' for outcome in outcomes)
     if arguments.out:
         print(f'{len(variants)} variants of {arguments.config} on scenario {scenario.name} '
-              f'({scenario.duration:g} s) in {elapsed:.1f} s with {arguments.jobs} jobs: '
-              f'{arguments.out}' + (f', plot {arguments.plot}' if arguments.plot else ''))
+              f'({scenario.duration:g} s) in {elapsed:.1f} s with {arguments.jobs} jobs, '
+              f'{batched} on the batched core: {arguments.out}'
+              + (f', plot {arguments.plot}' if arguments.plot else ''))
+    note = engine_note(outcomes, 'variants')
+    if note:
+        print(f'ssl_omni sweep: {note}', file=sys.stderr)
     for outcome in failed[:5]:
         print(f'ssl_omni sweep: variant {describe(variants[outcome.index])} failed: '
               f'{outcome.error}', file=sys.stderr)
@@ -92,6 +100,11 @@ def add_parser(commands) -> argparse.ArgumentParser:
                         help='figures against the parameter (a heat map for 2 parameters)')
     parser.add_argument('--jobs', type=positive_int, default=os.cpu_count() or 1, metavar='N',
                         help='worker processes (default: every core, %(default)s)')
+    parser.add_argument('--engine', choices=ENGINES, default='auto',
+                        help='closed loops on the batched core (batch; auto: not for fewer '
+                             'than a few variants, where the single runner is faster) or one '
+                             'robot at a time (single); a variant the batch refuses runs '
+                             'single, said on stderr (default auto)')
     parser.add_argument('--quiet', action='store_true', help='no progress bar')
     parser.set_defaults(handler=run_sweep_command)
     return parser

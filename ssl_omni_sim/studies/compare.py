@@ -346,10 +346,14 @@ def plan_study(base: Mapping[str, Any], scenarios: Mapping[str, Scenario], *,
                      tuple(keys))
 
 
-def run_study(plan: StudyPlan, *, jobs: Optional[int] = None, progress=None
-              ) -> List[StudyPoint]:
+def run_study(plan: StudyPlan, *, jobs: Optional[int] = None, progress=None,
+              engine: str = 'auto') -> List[StudyPoint]:
     """
     Run a planned study; return one :class:`StudyPoint` per configuration.
+
+    ``engine`` is that of :func:`~ssl_omni_sim.studies.engine.evaluate`: the runs of one
+    scenario go through the batched core together (every configuration, condition and
+    controller) where it takes them.
 
     Raises
     ------
@@ -357,7 +361,8 @@ def run_study(plan: StudyPlan, *, jobs: Optional[int] = None, progress=None
         If a run fails.
 
     """
-    outcomes = evaluate(plan.base, plan.scenarios, plan.tasks, jobs=jobs, progress=progress)
+    outcomes = evaluate(plan.base, plan.scenarios, plan.tasks, jobs=jobs, progress=progress,
+                        engine=engine)
     _check_outcomes(outcomes, plan.tasks)
     study = []
     for index, value in enumerate(plan.values):
@@ -378,6 +383,12 @@ def run_study(plan: StudyPlan, *, jobs: Optional[int] = None, progress=None
         study.append(StudyPoint(value, runs, summary, coupling_figures(OmniModel(params)),
                                 float(np.mean(params.robot.wheel_distances))))
     return study
+
+
+def study_outcomes(study: Sequence[StudyPoint]) -> List[Outcome]:
+    """Return every run's :class:`Outcome` of a study (for the engines' note)."""
+    return [outcome for point in study for by_scenario in point.runs.values()
+            for by_controller in by_scenario.values() for outcome in by_controller.values()]
 
 
 # --- output ---------------------------------------------------------------------------------

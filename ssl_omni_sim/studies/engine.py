@@ -11,15 +11,34 @@ optionally the envelope of :mod:`ssl_omni_control.model.envelope`
 ``ssl_omni sweep`` (:mod:`ssl_omni_sim.studies.sweep`) and ``ssl_omni compare``
 (:mod:`ssl_omni_sim.studies.compare`).
 
-Runs are spread over worker processes, chunks of tasks at a time. The workers fork from a
-server that imports this module (numpy, scipy, the model, controller and plant; nothing of
-ROS), with one BLAS thread each: the matrices are 4x4 to 8x8, where more BLAS threads only
-fight the workers for the cores. Every run is deterministic, so the outcomes do not depend on
-the number of workers.
+Two engines run the closed loops (``engine`` of :func:`evaluate`, :data:`ENGINES`):
+
+- ``single``: each task alone, :func:`~ssl_omni_sim.studies.lockstep.run_lockstep`;
+- ``batch``: the tasks of one scenario that share a wheel count, plant and control rate
+  (what :class:`~ssl_omni_sim.batch.plant.BatchPlant` needs in common) go in batches of up to
+  :data:`MAX_BATCH` robots through :func:`~ssl_omni_sim.batch.lockstep.run_batch` with its
+  traces, and each robot's traces become the :class:`RunRecord` that ``analyse`` reads
+  (:func:`batch_run_records`): the same report, the same figures. A variant the batch refuses
+  (:class:`~ssl_omni_sim.batch.plant.BatchError`: a plant, friction or controller feature not
+  batched yet) runs on the single engine, and its :class:`Outcome` says why
+  (:func:`engine_note`);
+- ``auto`` (the default): ``batch``, but groups of fewer than :data:`MIN_BATCH` variants run
+  on the single engine, which is faster for them.
+
+The batch integrates the ``seed`` plant with the same exact ZOH as the single plant (pinned
+within 1e-9 by ``test/test_batch.py``), so the two engines' figures agree to round-off
+(``test/test_engine_batch.py``).
+
+Runs are spread over worker processes, chunks of tasks (or one batch) at a time. The workers
+fork from a server that imports this module (numpy, scipy, the model, controller and plant;
+nothing of ROS), with one BLAS thread each: the matrices are 4x4 to 8x8, where more BLAS
+threads only fight the workers for the cores. Every run is deterministic and the batches are
+formed from the tasks alone (never from the number of workers), so the outcomes do not depend
+on the number of workers.
 """
 
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 import multiprocessing
 import os
@@ -29,8 +48,11 @@ from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Seque
 import numpy as np
 from ssl_omni_control.model.envelope import compute_envelope
 from ssl_omni_control.model.schema import ConfigError, OmniParams
+from ssl_omni_sim.batch.controller import BatchController
+from ssl_omni_sim.batch.lockstep import BatchRecord, run_batch
+from ssl_omni_sim.batch.plant import BatchError, BatchPlant
 from ssl_omni_sim.studies.config import params_from_flat
-from ssl_omni_sim.studies.lockstep import run_lockstep
+from ssl_omni_sim.studies.lockstep import run_lockstep, RunRecord
 from ssl_omni_sim.studies.report import analyse, RunReport
 from ssl_omni_sim.studies.scenarios import require_control_steps, Scenario, ScenarioError
 
@@ -47,6 +69,20 @@ BLAS_THREAD_VARIABLES = ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THR
 MAX_CHUNK = 16
 #: Directions of the envelope of each variant: every 15 degrees.
 ENVELOPE_DIRECTIONS = 24
+#: The engines of :func:`evaluate` (see the module).
+ENGINES = ('auto', 'batch', 'single')
+#: Most robots in one batch run.
+MAX_BATCH = 128
+#: Memory the traces of one batch may take [bytes] (twice the kept arrays: the lists of
+#: steps and the stacked arrays exist together for a moment).
+BATCH_TRACE_BUDGET = 256 * 2 ** 20
+#: With ``auto``, a group of fewer variants than this runs on the single engine: one robot
+#: runs about 5 x slower in a batch than in run_lockstep, 16 about 2 x faster, 128 about 11 x
+#: (a 4.5 s scenario at 1 kHz, 2 cores, 2026-12-22).
+MIN_BATCH = 8
+#: Plants without slip: their single runs record zero slip and the odometry as the truth,
+#: what :func:`batch_run_records` gives a batch robot (the batch records no slip).
+NO_SLIP_PLANTS = ('seed', 'rigid_body')
 
 #: Closed-loop figures of a run: (column, description); the column ends with its unit.
 CLOSED_LOOP_COLUMNS = (
@@ -216,14 +252,19 @@ class Outcome:
     report: Optional[RunReport]
     figures: Dict[str, float]
     error: str = ''
+    #: The engine that ran it: ``batch`` or ``single``.
+    engine: str = 'single'
+    #: Why the single engine ran it although the batch was asked for ('' otherwise).
+    fallback: str = ''
 
 
 class Worker:
     """
     One worker of the engine: the base configuration and the scenarios, and a task run.
 
-    Each worker process holds one; :meth:`run` evaluates one task and never raises for a
-    variant that fails (its error goes into the :class:`Outcome`).
+    Each worker process holds one; :meth:`run` evaluates one task and :meth:`run_batch` one
+    batch of tasks; neither raises for a variant that fails (its error goes into the
+    :class:`Outcome`).
     """
 
     def __init__(self, base: Mapping[str, Any], scenarios: Mapping[str, Scenario],
@@ -240,12 +281,135 @@ class Worker:
             scenario = self.scenarios[key]
             require_control_steps(scenario, params.controller.rate_hz)
             report = analyse(run_lockstep(params, scenario), scenario)
-            figures = run_figures(report, float(np.mean(params.robot.wheel_distances)))
-            if self.mu is not None:
-                figures.update(envelope_figures(params, self.mu))
+            figures = self._figures(params, report)
         except (ValueError, RuntimeError, ArithmeticError) as error:
             return Outcome(index, None, {}, f'{error.__class__.__name__}: {error}')
         return Outcome(index, report, figures)
+
+    def _figures(self, params: OmniParams, report: RunReport) -> Dict[str, float]:
+        figures = run_figures(report, float(np.mean(params.robot.wheel_distances)))
+        if self.mu is not None:
+            figures.update(envelope_figures(params, self.mu))
+        return figures
+
+    def _batched(self, chunk: Sequence[Tuple[int, Task]], params: Sequence[OmniParams],
+                 scenario: Scenario) -> List[Outcome]:
+        """Run ``chunk`` as one batch; raise BatchError if the batch refuses it."""
+        records = batch_run_records(run_batch(params, scenario, traces=True), params)
+        outcomes = []
+        for (index, _), robot, record in zip(chunk, params, records):
+            try:
+                report = analyse(record, scenario)
+                figures = self._figures(robot, report)
+            except (ValueError, RuntimeError, ArithmeticError) as error:
+                outcomes.append(Outcome(index, None, {}, f'{error.__class__.__name__}: '
+                                        f'{error}', 'batch'))
+                continue
+            outcomes.append(Outcome(index, report, figures, engine='batch'))
+        return outcomes
+
+    def run_batch(self, chunk: Sequence[Tuple[int, Task]]
+                  ) -> Tuple[List[Outcome], List[Tuple[int, Task, str]]]:
+        """
+        Run the tasks of ``chunk`` (one scenario) as one batch.
+
+        Returns
+        -------
+        outcomes : list of Outcome
+            Those of the tasks the batch ran.
+        refused : list of (index, task, reason)
+            The tasks the batch refuses (or that failed to build), for the single engine.
+
+        """
+        scenario = self.scenarios[chunk[0][1][1]]
+        try:
+            params = [variant_params(self.base, overrides) for _, (overrides, _) in chunk]
+            return self._batched(chunk, params, scenario), []
+        except BatchError as error:
+            reason = str(error)
+        except (ValueError, RuntimeError, ArithmeticError) as error:
+            # Not a refusal: the single engine reports each variant's own error.
+            return [], [(index, task, f'the batch run failed ({error})')
+                        for index, task in chunk]
+        reasons = [batch_refusal(variant_params(self.base, overrides))
+                   for _, (overrides, _) in chunk]
+        accepted = [item for item, why in zip(chunk, reasons) if not why]
+        refused = [(index, task, why) for (index, task), why in zip(chunk, reasons) if why]
+        if not refused:      # every robot alone is accepted, the mix is not
+            return [], [(index, task, reason) for index, task in chunk]
+        if not accepted:
+            return [], refused
+        outcomes, more = self.run_batch(accepted)
+        return outcomes, refused + more
+
+
+def batch_refusal(params: OmniParams) -> str:
+    """
+    Return why the batch cannot run ``params`` ('' if it can).
+
+    The batch's own checks decide (a plant and a controller of one robot are built), so a
+    feature the batch learns is used as soon as it is there. A plant with slip needs the
+    batch to record slip and the true pose, which it does not yet.
+    """
+    try:
+        BatchPlant([params])
+        BatchController([params])
+    except BatchError as error:
+        return str(error).removeprefix('robot 0: ')
+    return _slip_refusal(params)
+
+
+def _slip_refusal(params: OmniParams) -> str:
+    """Return why :func:`batch_run_records` cannot give ``params``' slip ('' if it can)."""
+    if params.plant.model in NO_SLIP_PLANTS:
+        return ''
+    return f'plant.model {params.plant.model!r}: the batch records no slip or true pose yet'
+
+
+def batch_run_records(record: BatchRecord, params: Sequence[OmniParams]) -> List[RunRecord]:
+    """
+    Return each robot's :class:`RunRecord` of a batch run with ``traces=True``.
+
+    The traces (steps, N, ...) of robot ``i`` become the arrays (steps, ...) of
+    :func:`~ssl_omni_sim.studies.lockstep.run_lockstep`'s record; the slip is zero and the
+    true twist and pose are the odometry's, as on the single plants of
+    :data:`NO_SLIP_PLANTS` (the only ones this is for).
+
+    Raises
+    ------
+    ValueError
+        For a record without traces, ``params`` of another length than the batch, or a
+        plant not in :data:`NO_SLIP_PLANTS`.
+
+    """
+    traces = record.traces
+    if traces is None:
+        raise ValueError('batch_run_records needs a run_batch record with traces=True')
+    if len(params) != len(record.modes):
+        raise ValueError(f'params must have one entry per robot of the batch '
+                         f'({len(record.modes)}), got {len(params)}')
+    for robot in params:
+        if _slip_refusal(robot):
+            raise ValueError(_slip_refusal(robot))
+    records = []
+    for index, robot in enumerate(params):
+        trace = {name: traces[name][:, index] for name in ('command', 'reference', 'twist',
+                                                           'pose', 'currents',
+                                                           'applied_currents', 'wheel_speeds',
+                                                           'saturated', 'null_space_speed')}
+        records.append(RunRecord(
+            scenario=record.scenario, mode=record.modes[index], period=record.period,
+            time=traces['time'], command=trace['command'], reference=trace['reference'],
+            twist=trace['twist'], pose=trace['pose'], currents=trace['currents'],
+            applied_currents=trace['applied_currents'], wheel_speeds=trace['wheel_speeds'],
+            saturated=trace['saturated'].astype(bool),
+            null_space_speed=trace['null_space_speed'],
+            copper_loss=float(record.copper_loss[index]),
+            electrical_energy=float(record.electrical_energy[index]),
+            max_current=robot.motor.max_current,
+            slip_speeds=np.zeros_like(trace['wheel_speeds']), true_twist=trace['twist'],
+            true_pose=trace['pose'], slip_velocity=robot.floor.slip_velocity))
+    return records
 
 
 _WORKER: Optional[Worker] = None
@@ -258,6 +422,11 @@ def _start_worker(base, scenarios, mu) -> None:
 
 def _run_chunk(chunk: Sequence[Tuple[int, Task]]) -> List[Outcome]:
     return [_WORKER.run(index, task) for index, task in chunk]
+
+
+def _run_batch_chunk(chunk: Sequence[Tuple[int, Task]]
+                     ) -> Tuple[List[Outcome], List[Tuple[int, Task, str]]]:
+    return _WORKER.run_batch(chunk)
 
 
 def loaded_ros_modules() -> List[str]:
@@ -308,32 +477,133 @@ def worker_pool(jobs: int, base: Mapping[str, Any], scenarios: Mapping[str, Scen
 
 def chunks_of(tasks: Sequence[Task], workers: int) -> List[List[Tuple[int, Task]]]:
     """Split ``tasks`` into chunks: about four per worker, at most :data:`MAX_CHUNK` each."""
-    size = max(1, min(MAX_CHUNK, math.ceil(len(tasks) / (4 * workers))))
-    numbered = list(enumerate(tasks))
-    return [numbered[start:start + size] for start in range(0, len(numbered), size)]
+    return _single_chunks(list(enumerate(tasks)), workers)
+
+
+def _single_chunks(numbered: Sequence[Tuple[int, Task]], workers: int
+                   ) -> List[List[Tuple[int, Task]]]:
+    size = max(1, min(MAX_CHUNK, math.ceil(len(numbered) / (4 * workers))))
+    return [list(numbered[start:start + size]) for start in range(0, len(numbered), size)]
+
+
+def batch_size(steps: int, wheel_count: int) -> int:
+    """
+    Return the most robots of one batch: :data:`MAX_BATCH`, fewer for long scenarios.
+
+    Each robot keeps ``steps`` rows of 4 x 3 + 3 n + 1 numbers and a flag as traces; the
+    batch stays within :data:`BATCH_TRACE_BUDGET`.
+    """
+    per_robot = 2 * max(steps, 1) * (8 * (12 + 3 * wheel_count + 1) + 1)
+    return max(1, min(MAX_BATCH, BATCH_TRACE_BUDGET // per_robot))
+
+
+def batch_plan(base: Mapping[str, Any], scenarios: Mapping[str, Scenario],
+               tasks: Sequence[Task], engine: str = 'auto'
+               ) -> Tuple[List[List[Tuple[int, Task]]], List[Tuple[int, Task, str]]]:
+    """
+    Return the batches of ``tasks`` and the tasks for the single engine (see the module).
+
+    Tasks of one scenario, wheel count, plant and control rate form a group, in the order of
+    ``tasks``; a group is cut into equal batches of at most :func:`batch_size` robots. The
+    batches depend on the tasks alone. A task whose configuration is invalid or whose plant
+    slips (not in :data:`NO_SLIP_PLANTS`), and with ``auto`` every task of a group under
+    :data:`MIN_BATCH`, goes to the single engine with the reason.
+
+    Raises
+    ------
+    ValueError
+        For an engine not in :data:`ENGINES`.
+
+    """
+    if engine not in ENGINES:
+        raise ValueError(f'engine must be one of {", ".join(ENGINES)}, got {engine!r}')
+    if engine == 'single':
+        return [], [(index, task, '') for index, task in enumerate(tasks)]
+    groups: Dict[Tuple, List[Tuple[int, Task]]] = {}
+    single: List[Tuple[int, Task, str]] = []
+    for index, task in enumerate(tasks):
+        overrides, key = task
+        try:
+            params = variant_params(base, overrides)
+        except ValueError as error:
+            single.append((index, task, f'invalid ({error})'))
+            continue
+        if _slip_refusal(params):
+            single.append((index, task, _slip_refusal(params)))
+            continue
+        group = (key, params.robot.wheel_count, params.plant.rate_hz, params.controller.rate_hz)
+        groups.setdefault(group, []).append((index, task))
+    batches = []
+    for (key, wheel_count, _, control_rate), members in groups.items():
+        if engine == 'auto' and len(members) < MIN_BATCH:
+            single += [(index, task, f'too few to batch ({len(members)} of one scenario and '
+                        f'rates, fewer than {MIN_BATCH})') for index, task in members]
+            continue
+        steps = int(round(scenarios[key].duration * control_rate))
+        count = math.ceil(len(members) / batch_size(steps, wheel_count))
+        size = math.ceil(len(members) / count)
+        batches += [members[start:start + size] for start in range(0, len(members), size)]
+    return batches, sorted(single, key=lambda item: item[0])
 
 
 def evaluate(base: Mapping[str, Any], scenarios: Mapping[str, Scenario],
              tasks: Sequence[Task], *, jobs: Optional[int] = None, mu: Optional[float] = None,
-             progress: Optional[Callable[[int], None]] = None) -> List[Outcome]:
+             progress: Optional[Callable[[int], None]] = None,
+             engine: str = 'auto') -> List[Outcome]:
     """
     Run every task in worker processes; return the outcomes in the order of ``tasks``.
 
     Each task is ``(overrides, scenario key)``:
-    :func:`~ssl_omni_sim.studies.lockstep.run_lockstep` and
-    :func:`~ssl_omni_sim.studies.report.analyse` of that scenario on ``base`` with the
-    overrides (and, with ``mu``, the envelope). ``progress(count)`` is called as chunks finish.
+    :func:`~ssl_omni_sim.studies.lockstep.run_lockstep` (or a batch of
+    :func:`~ssl_omni_sim.batch.lockstep.run_batch`, ``engine`` of :data:`ENGINES`, see the
+    module) and :func:`~ssl_omni_sim.studies.report.analyse` of that scenario on ``base``
+    with the overrides (and, with ``mu``, the envelope). ``progress(count)`` is called as
+    chunks finish.
+
+    Raises
+    ------
+    ValueError
+        For an engine not in :data:`ENGINES`.
+
     """
+    batches, single = batch_plan(base, scenarios, tasks, engine)
     if not tasks:
         return []
     jobs = jobs or os.cpu_count() or 1
-    workers = max(1, min(jobs, len(tasks)))
-    chunks = chunks_of(tasks, workers)
     outcomes: List[Outcome] = []
-    with worker_pool(min(workers, len(chunks)), base, scenarios, mu) as pool:
-        for done in pool.imap_unordered(_run_chunk, chunks):
+    with worker_pool(max(1, min(jobs, len(tasks))), base, scenarios, mu) as pool:
+        for done, refused in pool.imap_unordered(_run_batch_chunk, batches):
             outcomes.extend(done)
+            single += refused
+            if progress is not None and done:
+                progress(len(done))
+        reasons = {index: reason for index, _, reason in single}
+        numbered = sorted((index, task) for index, task, _ in single)
+        for done in pool.imap_unordered(_run_chunk, _single_chunks(numbered, jobs)):
+            outcomes.extend(replace(outcome, fallback=reasons[outcome.index])
+                            for outcome in done)
             if progress is not None:
                 progress(len(done))
     outcomes.sort(key=lambda outcome: outcome.index)
     return outcomes
+
+
+def engine_note(outcomes: Sequence[Outcome], what: str = 'runs') -> str:
+    """
+    Return one line on the engines that ran ``outcomes``, and why the batch did not run some.
+
+    Empty when one engine ran everything as asked (every outcome batched, or the single
+    engine asked for).
+    """
+    batched = sum(outcome.engine == 'batch' for outcome in outcomes)
+    reasons: Dict[str, int] = {}
+    for outcome in outcomes:
+        if outcome.engine == 'single' and outcome.fallback:
+            reasons[outcome.fallback] = reasons.get(outcome.fallback, 0) + 1
+    if not reasons:
+        return ''
+    fallen = sum(reasons.values())
+    shown = '; '.join(f'{count}: {reason}' for reason, count in list(reasons.items())[:3])
+    more = f'; {len(reasons) - 3} more reasons' if len(reasons) > 3 else ''
+    return (f'{batched} of {len(outcomes)} {what} on the batched core, {fallen} on the '
+            f'single-robot engine ({shown}{more})')
