@@ -6,10 +6,12 @@ Each variant is the configuration file with one value of every swept parameter
 :func:`grid`). Its figures are those of the engine (:mod:`ssl_omni_sim.studies.engine`): the
 envelope of :mod:`ssl_omni_control.model.envelope` (acceleration from rest in 24 directions,
 motors alone and with the floor limit at ``mu``; top speeds) and the tracking report of one
-closed-loop run of the scenario. This module turns the outcomes into the CSV (one row per
-variant, :func:`columns`, :func:`rows_of`, :func:`csv_text`) and the plot
-(:func:`plot_sweep`). Every run is deterministic, so the CSV does not depend on the number of
-worker processes.
+closed-loop run of the scenario, on the batched core where it takes the variant and on the
+single-robot runner otherwise (the same figures within 1e-9: the engine's ``engine``). This
+module turns the outcomes into the CSV (one row per variant, :func:`columns`,
+:func:`rows_of`, :func:`csv_text`) and the plot (:func:`plot_sweep`). Every run is
+deterministic and the batches come from the grid alone, so the CSV does not depend on the
+number of worker processes.
 """
 
 import csv
