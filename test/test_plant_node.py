@@ -203,13 +203,13 @@ def test_a_paced_plant_waits_for_a_command_after_max_steps_per_command():
     With plant.max_steps_per_command 2 the plant takes two steps on a command, then waits.
 
     Simulated time falls behind the wall clock (held_steps) instead of running the robot on a
-    command no controller renewed; each command buys two more steps. (A wait lasts at most
-    plant.command_timeout of wall-clock time, 60 s here.)
+    command no controller renewed; each command buys two more steps (a wait that never
+    ends: plant.max_wait_for_command 0).
     """
     with ros_context() as context:
         node = OmniPlantNode(context=context, cli_args=[
             '--ros-args', '--params-file', REPORT_CONFIG, '-p', 'plant.real_time_factor:=1.0',
-            '-p', 'plant.max_steps_per_command:=2', '-p', 'plant.command_timeout:=60.0'])
+            '-p', 'plant.max_steps_per_command:=2', '-p', 'plant.max_wait_for_command:=0.0'])
         peer = Peer(context=context)
         with executor_with(context, node, peer) as executor:
             assert spin_until(executor, lambda: node.held_steps > 50, timeout=30.0)
@@ -222,19 +222,20 @@ def test_a_paced_plant_waits_for_a_command_after_max_steps_per_command():
             assert node.step_count == 4 and node.answered_steps == 1
 
 
-def test_a_wait_for_a_command_ends_after_the_command_timeout_with_zero_current():
+def test_a_wait_for_a_command_ends_after_max_wait_for_command_with_zero_current():
     """
-    A controller that stops: the plant waits plant.command_timeout (wall clock), then runs.
+    A controller that stops: the plant waits plant.max_wait_for_command (wall clock), then runs.
 
-    The watchdog trips when the wait ends, not command_timeout of simulated time later: the
-    current applied from then on is zero although the last command asked 2 A and only two
-    steps of simulated time passed on it.
+    The watchdog trips when the wait ends, not plant.command_timeout of simulated time later:
+    the current applied from then on is zero although the last command asked 2 A and only
+    two steps of simulated time passed on it.
     """
     timeout = 0.3
     with ros_context() as context:
         node = OmniPlantNode(context=context, cli_args=[
             '--ros-args', '--params-file', REPORT_CONFIG, '-p', 'plant.real_time_factor:=1.0',
-            '-p', 'plant.max_steps_per_command:=2', '-p', f'plant.command_timeout:={timeout}'])
+            '-p', 'plant.max_steps_per_command:=2',
+            '-p', f'plant.max_wait_for_command:={timeout}'])
         peer = Peer(context=context)
         with executor_with(context, node, peer) as executor:
             assert spin_until(executor, lambda: node.count_publishers(

@@ -53,9 +53,13 @@ PLANT_SPECS: Tuple[ParamSpec, ...] = (
          'for the next, and simulated time falls behind the wall clock, rather than run the '
          'robot on a command its controller has not renewed (a CPU the controller shares with '
          'the simulation cannot starve the loop into a longer delay than it was designed '
-         'for). A wait ends after plant.command_timeout of wall-clock time since the last '
-         'command: the watchdog zeroes the current and the plant runs on the wall clock '
-         'until a command comes in. 0: never waits (real time).', NON_NEGATIVE),
+         'for). 0: never waits (real time).', NON_NEGATIVE),
+    spec('plant.max_wait_for_command', DOUBLE, 0.1, 's',
+         'With plant.max_steps_per_command, a wait ends after this much wall-clock time '
+         'without a command: the controller is gone, not late; the watchdog zeroes the '
+         'current and the plant runs on the wall clock until a command comes in. 0: a wait '
+         'never ends (a controller in the same executor, ssl_omni run --realtime).',
+         NON_NEGATIVE),
 )
 
 
@@ -74,6 +78,7 @@ class PlantParams:
     command_timeout: float
     coulomb_speed: float = 0.1
     max_steps_per_command: int = 0
+    max_wait_for_command: float = 0.1
 
 
 def _plant_params(values: Mapping[str, Any], built: Mapping[str, Any]) -> PlantParams:

@@ -87,8 +87,9 @@ class OmniPlantNode(Node):
         self._answered = False
         self._steps_on_command = 0
         self._max_steps_per_command = params.plant.max_steps_per_command
-        #: Wall-clock time of the last valid command (a wait for one ends after the timeout).
+        #: Wall-clock time of the last valid command (see _must_wait_for_command).
         self._command_wall = time.monotonic()
+        self._max_wait = params.plant.max_wait_for_command
         self._held_steps = 0
         self._last_rejection = ''
         self._pending_params: Optional[OmniParams] = None
@@ -223,15 +224,15 @@ class OmniPlantNode(Node):
         """
         Return whether the next step waits for a command (``plant.max_steps_per_command``).
 
-        It waits at most ``plant.command_timeout`` of wall-clock time since the last command:
-        then the controller is gone, not late. The watchdog zeroes the current at once and the
-        plant runs on the wall clock again, as it does without the limit, until a command
-        comes in.
+        A wait ends after ``plant.max_wait_for_command`` of wall-clock time since the last
+        command (unless that is 0): then the controller is gone, not late. The watchdog zeroes
+        the current at once and the plant runs on the wall clock again, as it does without
+        the limit, until a command comes in.
         """
         limit = self._max_steps_per_command
         if not limit or self._answered or self._steps_on_command < limit:
             return False
-        if time.monotonic() - self._command_wall < self._plant.params.plant.command_timeout:
+        if not self._max_wait or time.monotonic() - self._command_wall < self._max_wait:
             return True
         self._plant.expire_command()
         return False

@@ -293,6 +293,9 @@ def run_nodes(params: OmniParams, flat: Dict[str, object], scenario: Scenario, *
     if realtime:
         plant_flat['plant.real_time_factor'] = 1.0
         plant_flat['plant.max_steps_per_command'] = steps_per_command
+        # The controller shares the plant's executor: it is late when the executor is, never
+        # gone, so the plant waits for it however long a stall of the process lasts.
+        plant_flat['plant.max_wait_for_command'] = 0.0
     lockstep = not realtime
     recorder = McapRecorder(record, TOPICS) if record else None
     context = Context()
