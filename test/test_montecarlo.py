@@ -1,9 +1,11 @@
 """
 Tests of the Monte Carlo study (ssl_omni_sim.studies.montecarlo) and ``ssl_omni montecarlo``.
 
-Oracles: the distributions' moments and bounds; a parameter the ``seed`` plant and the
-controller never read gives identical figures for every sample; a mass scale gives the
-ordering eq. (21) predicts; the published Wilson interval of 50/100; the batch figures of
+Oracles: the distributions' moments and bounds; the duration-weighted RMS, largest and sum
+over scenarios; toy tails where the mean and the p99 disagree; the empirical CDF (k + 1) / N;
+the worst sample's params file rerun by the single-robot runner; a parameter the ``seed``
+plant and the controller never read gives identical figures for every sample; a mass scale
+gives the ordering eq. (21) predicts; the published Wilson interval of 50/100; the batch figures of
 one sample against its single-robot run.
 """
 
@@ -18,10 +20,14 @@ from ssl_omni_sim.cli.main import main
 from ssl_omni_sim.studies.config import load_config
 from ssl_omni_sim.studies.engine import run_figures
 from ssl_omni_sim.studies.lockstep import run_lockstep
-from ssl_omni_sim.studies.montecarlo import (draw_samples, paired, parse_variation, run_study,
-                                             sample_params, wilson_interval)
+from ssl_omni_sim.studies.montecarlo import (choose_chunk, CONTROLLERS, draw_samples,
+                                             FIGURE_NAMES, over_scenarios, paired,
+                                             parse_variation, recommend, run_study,
+                                             sample_params, statistics, summary,
+                                             TAIL_TIE, wilson_interval, with_overrides)
+from ssl_omni_sim.studies.plots import empirical_cdf, montecarlo_figure
 from ssl_omni_sim.studies.report import analyse
-from ssl_omni_sim.studies.scenarios import get_scenario
+from ssl_omni_sim.studies.scenarios import get_scenario, Scenario
 
 CONFIG = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'config',
                       'itandroids_ss.yaml')
@@ -103,9 +109,14 @@ def test_a_sample_has_the_figures_of_its_single_robot_run():
     for index, sample in enumerate(samples):
         report = analyse(run_lockstep(base, scenario, plant_params=sample), scenario)
         figures = run_figures(report, float(np.mean(sample.robot.wheel_distances)))
-        for name in ('rms_error_combined_mps', 'peak_current_A', 'rms_current_A',
-                     'copper_loss_J', 'saturated_fraction', 'null_space_rms_radps'):
-            assert_allclose(results[name][index], figures[name], rtol=1e-9, atol=1e-12,
+        duration = scenario.duration
+        for name, oracle in (('rms_error_mps', figures['rms_error_combined_mps']),
+                             ('peak_current_A', figures['peak_current_A']),
+                             ('rms_current_A', figures['rms_current_A']),
+                             ('copper_loss_J', figures['copper_loss_J']),
+                             ('saturated_time_s', figures['saturated_fraction'] * duration),
+                             ('null_space_rms_radps', figures['null_space_rms_radps'])):
+            assert_allclose(results[name][index], oracle, rtol=1e-9, atol=1e-12,
                             err_msg=name)
         assert_allclose(results['final_position_error_m'][index],
                         figures['final_position_error_m'], rtol=0.0, atol=1e-9)
@@ -157,13 +168,14 @@ def test_the_command_writes_the_csv_and_the_json_summary(tmp_path, capsys):
     assert code == 0
     document = json.loads(capsys.readouterr().out)
     assert document['samples'] == 3 and document['traction_limit'] is False
-    stats = document['controllers']['lqr']['step']['rms_error_combined_mps']
+    stats = document['controllers']['lqr']['rms_error_mps']
     assert stats['median'] <= stats['p90'] <= stats['p99'] <= stats['worst']
     assert 'robot.mass' in stats['worst_sample']
-    test = document['paired']['lqr_vs_siso']['step']
+    test = document['paired']['lqr_vs_siso']
     assert 0.0 <= test['ci95'][0] <= test['p_better'] <= test['ci95'][1] <= 1.0
     lines = out.read_text().splitlines()
     assert lines[0].startswith('sample,scenario,mode,robot.mass,rms_error_v_mps')
+    assert ',rms_error_mps,' in lines[0] and ',saturated_time_s,' in lines[0]
     assert len(lines) == 1 + 3 * 2
     masses = {line.split(',')[3] for line in lines[1:]}
     assert len(masses) == 3          # the same three robots for both controllers
@@ -191,3 +203,150 @@ def test_the_figures_do_not_depend_on_the_chunks():
 def test_the_figures_do_not_depend_on_the_workers():
     """The same on 2 worker processes (a fork server: about 20 s to start on 2 busy cores)."""
     _chunked_and_whole(jobs=2)
+
+
+def _toy_results(durations, columns):
+    """Results of one mode 'm' on scenarios 'a', 'b', ...: every figure ``columns[s]``."""
+    return {(name, 'm'): {**{figure: np.asarray(values, dtype=float) for figure in FIGURE_NAMES},
+                          'duration_s': np.full(len(values), duration)}
+            for name, duration, values in zip('ab', durations, columns)}
+
+
+def test_over_the_scenarios_rms_is_duration_weighted_peaks_the_largest_energies_summed():
+    """Durations 1 s and 3 s: RMS sqrt((1 x^2 + 3 y^2) / 4), max(x, y), x + y."""
+    first, second = [0.1, 0.4], [0.3, 0.2]
+    scenarios = [Scenario(name, (0.0,), ((0.0, 0.0, 0.0),), 1.0) for name in 'ab']
+    combined = over_scenarios(_toy_results((1.0, 3.0), (first, second)), 'm', scenarios)
+    x, y = np.array(first), np.array(second)
+    assert_allclose(combined['rms_error_mps'], np.sqrt((x ** 2 + 3 * y ** 2) / 4), rtol=1e-15)
+    assert_allclose(combined['rms_current_A'], np.sqrt((x ** 2 + 3 * y ** 2) / 4), rtol=1e-15)
+    assert_allclose(combined['peak_current_A'], [0.3, 0.4], rtol=0)
+    assert_allclose(combined['electrical_energy_J'], [0.4, 0.6], rtol=1e-15)
+    assert_allclose(combined['saturated_time_s'], [0.4, 0.6], rtol=1e-15)
+    alone = over_scenarios(_toy_results((2.0,), (first,)), 'm', scenarios[:1])
+    for name in FIGURE_NAMES:
+        assert_allclose(alone[name], first, rtol=1e-15, err_msg=name)
+
+
+def _figures_of(error, current):
+    drawn = {'robot.mass': np.linspace(2.0, 3.0, len(error))}
+    return {'rms_error_mps': statistics(np.asarray(error, dtype=float), drawn),
+            'peak_current_A': statistics(np.asarray(current, dtype=float), drawn)}
+
+
+def test_the_recommendation_follows_the_tail_where_the_mean_disagrees():
+    """Light typical error with a heavy tail loses to a steady one; the mean would pick it."""
+    heavy = [1.0] * 195 + [10.0] * 5           # mean 1.225, p99 10
+    steady = [2.0] * 200                        # mean 2, p99 2
+    controllers = {'heavy': _figures_of(heavy, [3.0] * 200),
+                   'steady': _figures_of(steady, [3.0] * 200)}
+    choice = recommend(controllers, 200)
+    assert choice['controller'] == 'steady' and choice['by_mean'] == 'heavy'
+    assert choice['tails'] == {'heavy': 10.0, 'steady': 2.0}
+    assert 'the mean alone would pick heavy' in choice['reason']
+    assert choice['samples_beyond_tail'] == 2
+    assert 'interpolation' not in choice['reason']
+    assert 'interpolation of the worst few' in recommend(controllers, 50)['reason']
+
+
+def test_even_tails_are_decided_by_the_peak_current():
+    """Tails within TAIL_TIE of each other: the lower p99 peak current wins; beyond it: not."""
+    inside = 1.0 + 0.5 * TAIL_TIE
+    controllers = {'a': _figures_of([1.0] * 100, [4.0] * 100),
+                   'b': _figures_of([inside] * 100, [3.0] * 100)}
+    choice = recommend(controllers, 100)
+    assert choice['controller'] == 'b' and choice['even'] == ['a', 'b']
+    outside = 1.0 + 2.0 * TAIL_TIE
+    controllers['b'] = _figures_of([outside] * 100, [3.0] * 100)
+    assert recommend(controllers, 100)['controller'] == 'a'
+
+
+def test_the_summary_has_the_shape_of_the_issue():
+    """controllers.MODE.FIGURE.{median,p90,p99,worst,worst_sample}; paired.A_vs_B."""
+    scenarios = [Scenario(name, (0.0,), ((0.0, 0.0, 0.0),), 1.0) for name in 'ab']
+    results = _toy_results((1.0, 1.0), ([0.1, 0.4, 0.2], [0.3, 0.2, 0.1]))
+    results.update({(key[0], 'n'): {name: 2.0 * value for name, value in figures.items()}
+                    for key, figures in list(results.items())})
+    for key in list(results):
+        results[key]['duration_s'] = np.ones(3)
+    drawn = {'robot.mass': np.array([2.4, 2.5, 2.6])}
+    document = summary(results, drawn, ['m', 'n'], scenarios, 3, False)
+    assert document['samples'] == 3
+    stats = document['controllers']['m']['rms_error_mps']
+    assert {'median', 'p90', 'p99', 'worst', 'worst_sample'} <= set(stats)
+    # Robot 1 has the largest RMS over both scenarios: sqrt((0.4^2 + 0.2^2) / 2).
+    assert_allclose(stats['worst'], np.sqrt((0.16 + 0.04) / 2), rtol=1e-15)
+    assert stats['worst_sample'] == {'index': 1, 'robot.mass': 2.5}
+    assert {'peak_current_A', 'saturated_time_s', 'electrical_energy_J'} <= \
+        set(document['controllers']['m'])
+    test = document['paired']['m_vs_n']
+    assert test['p_better'] == 1.0
+    assert_allclose(test['ci95'], wilson_interval(3, 3), rtol=1e-15)
+    assert document['recommendation']['controller'] == 'm'
+    assert set(document['by_scenario']) == {'a', 'b'}
+    assert document['by_scenario']['a']['controllers']['n']['rms_error_mps']['worst'] == 0.8
+    assert 'slip' in document['not_available']
+
+
+def test_the_controllers_are_those_of_the_validated_configuration():
+    """with_overrides of a mode equals building the file with its parameters set."""
+    flat, base = _config()
+    for mode, overrides in CONTROLLERS.items():
+        built = load_config(CONFIG, {**OVERRIDES, **dict(overrides)})[1]
+        assert with_overrides(base, overrides).controller == built.controller, mode
+    assert with_overrides(base, CONTROLLERS['siso_motor_only']).controller.siso.inertia == \
+        'motor_only'
+
+
+@pytest.mark.parametrize('samples, groups, workers, chunk', [
+    (1000, 4, 1, 1000), (5000, 1, 1, 2000), (1000, 1, 4, 250), (4000, 1, 4, 500),
+    (1000, 2, 2, 500), (10, 4, 8, 10), (3, 1, 1, 3),
+])
+def test_the_chunk_gives_every_worker_two_batches_within_bounds(samples, groups, workers,
+                                                                chunk):
+    """At most 2000 robots a batch, 2 batches a worker if that leaves >= 250 robots each."""
+    assert choose_chunk(samples, groups, workers) == chunk
+
+
+def test_the_empirical_cdf_and_the_plotted_lines():
+    """CDF of (3, 1, 2) is (1, 2, 3) at (1/3, 2/3, 1); the figure plots exactly those."""
+    x, p = empirical_cdf([3.0, 1.0, 2.0])
+    assert_allclose(x, [1.0, 2.0, 3.0], rtol=0)
+    assert_allclose(p, [1 / 3, 2 / 3, 1.0], rtol=1e-15)
+    values = {'lqr': np.array([0.4, 0.1, 0.3, 0.2]), 'siso': np.array([0.5, 0.6])}
+    figure = montecarlo_figure(title='t', panels=[('error', values)],
+                               worst={'lqr': {'robot.mass': (2.75, 2.5)}})
+    lines = figure.axes[0].lines
+    steps = [line for line in lines if line.get_label() in values]
+    assert [line.get_label() for line in steps] == ['lqr', 'siso']
+    assert_allclose(steps[0].get_xdata(), [0.1, 0.2, 0.3, 0.4], rtol=0)
+    assert_allclose(steps[0].get_ydata(), [0.25, 0.5, 0.75, 1.0], rtol=1e-15)
+    assert_allclose(steps[1].get_ydata(), [0.5, 1.0], rtol=1e-15)
+    bars = figure.axes[1].patches
+    assert len(bars) == 1
+    assert_allclose((bars[0].get_y(), bars[0].get_height()), (1.0, 0.1), rtol=1e-12)
+
+
+def test_the_plot_and_the_worst_samples_params_files(tmp_path, capsys):
+    """--plot writes a PNG; worst_<mode>.yaml reruns the worst sample to its figures."""
+    plot = tmp_path / 'mc.png'
+    code = main(['montecarlo', '--config', CONFIG, '--samples', '3', '--vary',
+                 'robot.mass=normal:0.2', '--modes', 'siso_motor_only', '--seed', '5',
+                 '--plot', str(plot), '--worst-dir', str(tmp_path), '--json'])
+    assert code == 0
+    document = json.loads(capsys.readouterr().out)
+    assert plot.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    rerun = document['rerun']['siso_motor_only']
+    assert rerun['commands'] == [f'ssl_omni run --config {rerun["config"]} --scenario step']
+    controller = load_config(rerun['config'], node_name='omni_controller')[1]
+    plant = load_config(rerun['config'], node_name='omni_plant')[1]
+    stats = document['controllers']['siso_motor_only']['rms_error_mps']
+    assert plant.robot.mass == stats['worst_sample']['robot.mass']
+    assert controller.robot.mass == 2.5 and controller.controller.siso.inertia == 'motor_only'
+    assert controller.controller.traction_limit is False
+    scenario = get_scenario('step')
+    # ssl_omni run re-sends the command at 1 kHz (test_run): the same for this scenario.
+    report = analyse(run_lockstep(controller, scenario, plant_params=plant,
+                                  command_rate_hz=1000.0), scenario)
+    figures = run_figures(report, float(np.mean(plant.robot.wheel_distances)))
+    assert_allclose(figures['rms_error_combined_mps'], stats['worst'], rtol=1e-9)

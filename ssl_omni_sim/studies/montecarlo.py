@@ -12,18 +12,31 @@ Each ``--vary NAME=DIST`` draws a numeric parameter of the study schema per samp
 
 ``value`` is the parameter in the configuration. The draws come from one seeded generator
 in the order of the variations, so a seed gives the same robots whatever the controllers,
-scenarios or chunking. Every controller runs on the same sampled robots (a paired
-comparison): by default designed for the configuration's nominal robot (what a team knows)
-and run on the sampled plant; with ``matched`` designed for each sample. The runs are
+scenarios or chunking. Every controller (:data:`CONTROLLERS`) runs on the same sampled robots
+(a paired comparison): by default designed for the configuration's nominal robot (what a team
+knows) and run on the sampled plant; with ``matched`` designed for each sample. The runs are
 :func:`~ssl_omni_sim.batch.lockstep.run_batch`, so the figures are those of
 :func:`~ssl_omni_sim.studies.report.analyse` for each robot. The batch has no traction limit
-of the reference yet: the study sets ``controller.traction_limit`` false and says so.
+of the reference and no traction plant yet: the study sets ``controller.traction_limit``
+false and says so, and has no slip figures (:data:`NOT_AVAILABLE`).
+
+A robot's figure over the scenario set (:func:`over_scenarios`) is the duration-weighted RMS
+of its RMS figures, the largest of its peaks and the sum of its energies and saturated times.
+The recommendation (:func:`recommend`) is argued from the tail of those, not the mean.
+
+The batches are independent and deterministic, so where they run changes nothing: in this
+process, on a local pool of worker processes (a batch whose process died is run again), or
+on a Dask distributed cluster (``scheduler``; a failed batch is retried by Dask) give the same
+numbers to the last digit.
 """
 
+import asyncio
+from concurrent.futures import as_completed, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, replace
 import math
 import multiprocessing
-from typing import Any, Dict, List, Mapping, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 from ssl_omni_control.model.schema import ConfigError, DOUBLE, OmniParams
@@ -33,31 +46,65 @@ from ssl_omni_sim.studies.config import params_from_flat, STUDY_SCHEMA
 from ssl_omni_sim.studies.engine import one_blas_thread
 from ssl_omni_sim.studies.report import commanded_path_points
 from ssl_omni_sim.studies.scenarios import Scenario
+import yaml
 
 DISTRIBUTIONS = {'normal': 1, 'uniform': 2, 'normal_abs': 2, 'uniform_abs': 2}
-#: Robots per batch run: bounds the memory (about 3 kB per robot) and the work per run.
+#: The controllers a study can run, and the parameters that select each (on top of the file).
+#: ``siso`` is the file's SISO design (``controller.siso.inertia``, corrected by default).
+CONTROLLERS: Dict[str, Tuple[Tuple[str, Any], ...]] = {
+    'lqr': (('controller.mode', 'lqr'),),
+    'siso': (('controller.mode', 'siso'),),
+    'siso_corrected': (('controller.mode', 'siso'), ('controller.siso.inertia', 'corrected')),
+    'siso_motor_only': (('controller.mode', 'siso'),
+                        ('controller.siso.inertia', 'motor_only')),
+}
+#: Most robots per batch run: bounds the memory (about 3 kB per robot) and a batch's work
+#: (a batch costs about 1.3 ms per control step whatever its size up to a few thousand
+#: robots, so 2000 robots over a 4 s scenario at 1 kHz is some seconds).
 DEFAULT_CHUNK = 2000
-#: Per-sample figures: (column, description), units in the names.
+#: Fewest robots per batch when the samples are split so that every worker has work.
+MIN_CHUNK = 250
+#: Times a failed batch is run again (Dask ``retries``; local: times the pool is rebuilt).
+DEFAULT_RETRIES = 2
+#: Seconds to wait for a Dask scheduler before giving up.
+SCHEDULER_TIMEOUT_S = 3.0
+#: Per-sample figures: (column, description, how it combines over the scenario set: ``rms``
+#: duration-weighted RMS, ``max`` the largest, ``sum`` the total), units in the names.
 FIGURES = (
-    ('rms_error_v_mps', 'RMS error v'),
-    ('rms_error_vn_mps', 'RMS error v_n'),
-    ('rms_error_omega_radps', 'RMS error omega'),
-    ('rms_error_combined_mps', 'RMS |[e_v, e_vn, l e_omega]|'),
-    ('peak_error_v_mps', 'peak error v'),
-    ('peak_error_vn_mps', 'peak error v_n'),
-    ('peak_error_omega_radps', 'peak error omega'),
-    ('peak_current_A', 'peak current, worst wheel'),
-    ('rms_current_A', 'RMS current, worst wheel'),
-    ('copper_loss_J', 'copper loss'),
-    ('electrical_energy_J', 'electrical energy'),
-    ('saturated_fraction', 'saturated fraction of the time'),
-    ('null_space_rms_radps', 'RMS null-space speed |P w|'),
-    ('final_position_error_m', 'final position error against the commanded path'),
+    ('rms_error_v_mps', 'RMS error v', 'rms'),
+    ('rms_error_vn_mps', 'RMS error v_n', 'rms'),
+    ('rms_error_omega_radps', 'RMS error omega', 'rms'),
+    ('rms_error_mps', 'RMS |[e_v, e_vn, l e_omega]|', 'rms'),
+    ('peak_error_v_mps', 'peak error v', 'max'),
+    ('peak_error_vn_mps', 'peak error v_n', 'max'),
+    ('peak_error_omega_radps', 'peak error omega', 'max'),
+    ('peak_current_A', 'peak current, worst wheel', 'max'),
+    ('rms_current_A', 'RMS current, worst wheel', 'rms'),
+    ('copper_loss_J', 'copper loss', 'sum'),
+    ('electrical_energy_J', 'electrical energy', 'sum'),
+    ('saturated_time_s', 'time saturated', 'sum'),
+    ('null_space_rms_radps', 'RMS null-space speed |P w|', 'rms'),
+    ('final_position_error_m', 'final position error against the commanded path', 'max'),
 )
+FIGURE_NAMES = tuple(name for name, _, _ in FIGURES)
 #: The figure the paired comparison and the recommendation are argued on.
-PAIRED_FIGURE = 'rms_error_combined_mps'
+PAIRED_FIGURE = 'rms_error_mps'
+#: The tail the recommendation is argued from, and the relative gap under which two tails are
+#: even (then the lower p99 peak current decides: the same tracking for less motor stress).
+TAIL = 'p99'
+TAIL_TIE = 0.02
+#: The figures of the issue the batch cannot give yet, and why.
+NOT_AVAILABLE = {'slip': 'the batch plant has no traction model yet '
+                         '(ssl_omni_sim.batch.plant refuses plant.model traction)'}
+#: The figures of the text summary and of the plot.
+SHOWN_FIGURES = ('rms_error_mps', 'peak_current_A', 'saturated_time_s', 'electrical_energy_J',
+                 'copper_loss_J', 'final_position_error_m')
 #: Two-sided 95 % quantile of the standard normal.
 Z95 = 1.959963984540054
+
+
+class StudyRunError(ValueError):
+    """A batch that could not be run: its worker died too often, or no cluster answered."""
 
 
 @dataclass(frozen=True)
@@ -172,78 +219,286 @@ def sample_params(flat: Mapping[str, Any], values: Mapping[str, np.ndarray],
     return result
 
 
+def with_overrides(params: OmniParams, overrides: Sequence[Tuple[str, Any]]) -> OmniParams:
+    """Return ``params`` with the dotted ``overrides`` (``controller.siso.inertia`` ...) set."""
+    for name, value in overrides:
+        section, *path = name.split('.')
+        params = params.replace(**{section: _replaced(getattr(params, section), path, value)})
+    return params
+
+
+def _replaced(node, path: Sequence[str], value: Any):
+    if len(path) == 1:
+        return replace(node, **{path[0]: value})
+    return replace(node, **{path[0]: _replaced(getattr(node, path[0]), path[1:], value)})
+
+
 def _figures(record, scenario: Scenario, plants: Sequence[OmniParams]) -> Dict[str, np.ndarray]:
-    """Return the per-robot :data:`FIGURES` of a batch record."""
+    """Return the per-robot :data:`FIGURES` of a batch record, and ``duration_s``."""
     target = commanded_path_points(scenario, record.period, max(record.steps, 1))[-1]
     distance = np.array([float(np.mean(p.robot.wheel_distances)) for p in plants])
+    duration = record.steps * record.period
     rms, peak = record.rms_error, record.peak_error
     return {
         'rms_error_v_mps': rms[:, 0], 'rms_error_vn_mps': rms[:, 1],
         'rms_error_omega_radps': rms[:, 2],
-        'rms_error_combined_mps': np.sqrt(rms[:, 0] ** 2 + rms[:, 1] ** 2
-                                          + (distance * rms[:, 2]) ** 2),
+        'rms_error_mps': np.sqrt(rms[:, 0] ** 2 + rms[:, 1] ** 2 + (distance * rms[:, 2]) ** 2),
         'peak_error_v_mps': peak[:, 0], 'peak_error_vn_mps': peak[:, 1],
         'peak_error_omega_radps': peak[:, 2],
         'peak_current_A': record.peak_current.max(axis=1),
         'rms_current_A': record.rms_current.max(axis=1),
         'copper_loss_J': record.copper_loss, 'electrical_energy_J': record.electrical_energy,
-        'saturated_fraction': record.saturated_fraction,
+        'saturated_time_s': record.saturated_fraction * duration,
         'null_space_rms_radps': record.null_space_rms,
         'final_position_error_m': np.hypot(record.final_pose[:, 0] - target[0],
                                            record.final_pose[:, 1] - target[1]),
+        'duration_s': np.full(len(plants), duration),
     }
 
 
-def _run_chunk(task) -> Dict[str, np.ndarray]:
-    """Run one batch (designs, plants, scenario, label); return its figures."""
-    designs, plants, scenario, label = task
+@dataclass(frozen=True)
+class Chunk:
+    """One batch of the study: robot ``start`` on, their designs and plants, a scenario."""
+
+    index: int
+    start: int
+    designs: Tuple[OmniParams, ...]
+    plants: Tuple[OmniParams, ...]
+    scenario: Scenario
+    mode: str
+
+    @property
+    def label(self) -> str:
+        """Return what the batch runs, for messages."""
+        return (f'batch {self.index} ({self.mode} on {self.scenario.name}, samples '
+                f'{self.start}-{self.start + len(self.plants) - 1})')
+
+
+def run_chunk(chunk: Chunk, fault: Optional[Callable[[int], None]] = None
+              ) -> Dict[str, np.ndarray]:
+    """
+    Run one batch; return its figures (what a worker process or a Dask worker runs).
+
+    ``fault(chunk.index)``, when given, runs first: the hook the tests inject a worker's
+    death or a failure through.
+    """
+    if fault is not None:
+        fault(chunk.index)
     try:
-        record = run_batch(designs, scenario, plant_params=plants)
+        record = run_batch(chunk.designs, chunk.scenario, plant_params=chunk.plants)
     except BatchError as error:
-        raise ValueError(f'{label}: {error}') from None
-    return _figures(record, scenario, plants)
+        raise ValueError(f'{chunk.mode} on {chunk.scenario.name}: {error}') from None
+    return _figures(record, chunk.scenario, chunk.plants)
+
+
+def choose_chunk(samples: int, groups: int, workers: int) -> int:
+    """
+    Return the robots per batch.
+
+    :data:`DEFAULT_CHUNK`, or fewer so that ``workers`` each get two batches of the
+    ``groups`` (controller, scenario) pairs, but no fewer than :data:`MIN_CHUNK` (a batch's
+    cost is mostly per step, not per robot), and no more than ``samples``.
+    """
+    wanted_batches = math.ceil(2 * workers / max(groups, 1))
+    return max(1, min(DEFAULT_CHUNK, max(MIN_CHUNK, math.ceil(samples / wanted_batches)),
+                      samples))
+
+
+def make_chunks(base: OmniParams, samples: Sequence[OmniParams], modes: Sequence[str],
+                scenarios: Sequence[Scenario], *, matched: bool, chunk: int) -> List[Chunk]:
+    """Return the batches of the study, scenario by scenario, mode by mode, then samples."""
+    chunks = []
+    for scenario in scenarios:
+        for mode in modes:
+            nominal = with_overrides(base, CONTROLLERS[mode])
+            for start in range(0, len(samples), chunk):
+                plants = tuple(samples[start:start + chunk])
+                designs = tuple(with_overrides(p, CONTROLLERS[mode]) for p in plants) \
+                    if matched else (nominal,) * len(plants)
+                chunks.append(Chunk(len(chunks), start, designs, plants, scenario, mode))
+    return chunks
 
 
 def run_study(base: OmniParams, samples: Sequence[OmniParams], modes: Sequence[str],
               scenarios: Sequence[Scenario], *, matched: bool = False,
-              chunk: int = DEFAULT_CHUNK,
-              jobs: int = 1) -> Dict[Tuple[str, str], Dict[str, np.ndarray]]:
+              chunk: Optional[int] = None, jobs: int = 1, scheduler: Optional[str] = None,
+              retries: int = DEFAULT_RETRIES,
+              fault: Optional[Callable[[int], None]] = None,
+              ) -> Dict[Tuple[str, str], Dict[str, np.ndarray]]:
     """
     Run every mode on every scenario for all samples; return figures per (scenario, mode).
 
     The controller of a mode is designed for ``base`` (or, ``matched``, for each sample) and
-    runs on each sample's plant; samples go in chunks of ``chunk`` robots per batch, the
-    batches on ``jobs`` worker processes. Every robot's run is independent and
-    deterministic, so the figures do not depend on ``chunk`` or ``jobs``.
+    runs on each sample's plant; samples go in batches of ``chunk`` robots (default
+    :func:`choose_chunk`), the batches on a Dask cluster at ``scheduler``, or on ``jobs``
+    local worker processes. Every robot's run is independent and deterministic, so the
+    figures do not depend on ``chunk``, ``jobs`` or the scheduler.
+
+    Raises
+    ------
+    StudyRunError
+        If no Dask scheduler answers at ``scheduler`` within :data:`SCHEDULER_TIMEOUT_S`, or
+        a batch failed more than ``retries`` times.
+    ValueError
+        For a batch the batched core refuses (a plant model it does not have ...).
+
     """
-    keys, tasks = [], []
-    for scenario in scenarios:
-        for mode in modes:
-            for start in range(0, len(samples), chunk):
-                plants = list(samples[start:start + chunk])
-                designs = [_with_mode(p if matched else base, mode) for p in plants]
-                keys.append((scenario.name, mode))
-                tasks.append((designs, plants, scenario, f'{mode} on {scenario.name}'))
-    if jobs > 1 and len(tasks) > 1:
-        context = multiprocessing.get_context('forkserver')
-        context.set_forkserver_preload([__name__])
-        with one_blas_thread():
-            pool = context.Pool(min(jobs, len(tasks)))
-        with pool:
-            outputs = pool.map(_run_chunk, tasks, chunksize=1)
-    else:
-        outputs = [_run_chunk(task) for task in tasks]
+    client = connect(scheduler) if scheduler else None
+    try:
+        workers = len(client.scheduler_info()['workers']) if client is not None else jobs
+        size = chunk or choose_chunk(len(samples), len(modes) * len(scenarios), workers)
+        chunks = make_chunks(base, samples, modes, scenarios, matched=matched, chunk=size)
+        if client is not None:
+            outputs = run_on_cluster(client, chunks, retries=retries, fault=fault)
+        elif jobs > 1 and len(chunks) > 1:
+            outputs = run_on_pool(chunks, jobs, retries=retries, fault=fault)
+        else:
+            outputs = [run_chunk(item, fault) for item in chunks]
+    finally:
+        if client is not None:
+            client.close()
     results: Dict[Tuple[str, str], Dict[str, List[np.ndarray]]] = {}
-    for key, figures in zip(keys, outputs):
-        columns = results.setdefault(key, {name: [] for name, _ in FIGURES})
+    for item, figures in zip(chunks, outputs):
+        columns = results.setdefault((item.scenario.name, item.mode), {})
         for name, value in figures.items():
-            columns[name].append(value)
+            columns.setdefault(name, []).append(value)
     return {key: {name: np.concatenate(parts) for name, parts in columns.items()}
             for key, columns in results.items()}
 
 
-def _with_mode(params: OmniParams, mode: str) -> OmniParams:
-    return params.replace(controller=replace(params.controller, mode=mode))
+def run_on_pool(chunks: Sequence[Chunk], jobs: int, *, retries: int = DEFAULT_RETRIES,
+                fault: Optional[Callable[[int], None]] = None) -> List[Dict[str, np.ndarray]]:
+    """
+    Return :func:`run_chunk` of every batch, run on ``jobs`` local worker processes.
+
+    A worker process that dies (killed, out of memory) breaks the pool: the batches finished
+    are kept, the pool is rebuilt and the others run again, up to ``retries`` times.
+
+    Raises
+    ------
+    StudyRunError
+        If the pool broke more than ``retries`` times.
+
+    """
+    outputs: List[Optional[Dict[str, np.ndarray]]] = [None] * len(chunks)
+    pending = list(range(len(chunks)))
+    context = multiprocessing.get_context('forkserver')
+    context.set_forkserver_preload([__name__])
+    for attempt in range(retries + 1):
+        lost = []
+        with one_blas_thread():
+            executor = ProcessPoolExecutor(min(jobs, len(pending)), mp_context=context)
+            try:
+                futures = {executor.submit(run_chunk, chunks[index], fault): index
+                           for index in pending}
+                for future in as_completed(futures):
+                    try:
+                        outputs[futures[future]] = future.result()
+                    except BrokenProcessPool:
+                        lost.append(futures[future])
+            finally:
+                executor.shutdown(wait=True, cancel_futures=True)
+        if not lost:
+            return outputs
+        pending = sorted(lost)
+    raise StudyRunError(f'a worker process died {retries + 1} times; '
+                        f'{chunks[pending[0]].label} and {len(pending) - 1} other batches '
+                        'did not finish')
+
+
+def connect(address: str):
+    """
+    Return a Dask ``distributed.Client`` of the scheduler at ``address`` (``tcp://host:8786``).
+
+    Raises
+    ------
+    StudyRunError
+        If the package is missing or no scheduler answers within :data:`SCHEDULER_TIMEOUT_S`.
+
+    """
+    try:
+        from distributed import Client
+    except ImportError:
+        raise StudyRunError('--scheduler needs the distributed package '
+                            '(pip install -r requirements.txt)') from None
+    try:
+        asyncio.run(_handshake(address))
+    except (ValueError, TypeError) as error:
+        raise StudyRunError(f'--scheduler: {address!r} is not a Dask scheduler address '
+                            f'({error})') from None
+    except (OSError, asyncio.TimeoutError):
+        raise StudyRunError(f'--scheduler: no Dask scheduler answered at {address} within '
+                            f'{SCHEDULER_TIMEOUT_S:g} s') from None
+    return Client(address, timeout=SCHEDULER_TIMEOUT_S, set_as_default=False)
+
+
+async def _handshake(address: str) -> None:
+    """Open and close a Dask connection to ``address`` within the timeout."""
+    # A Client waits for ever on a port that accepts and never answers, and a failed one
+    # leaves a background loop that complains at exit: this bounded probe fails first.
+    from distributed.comm import connect as open_comm
+
+    comm = await asyncio.wait_for(open_comm(address, timeout=SCHEDULER_TIMEOUT_S),
+                                  SCHEDULER_TIMEOUT_S)
+    comm.abort()
+
+
+def run_on_cluster(client, chunks: Sequence[Chunk], *, retries: int = DEFAULT_RETRIES,
+                   fault: Optional[Callable[[int], None]] = None
+                   ) -> List[Dict[str, np.ndarray]]:
+    """
+    Return :func:`run_chunk` of every batch, run on the Dask cluster of ``client``.
+
+    A batch that raises is retried ``retries`` times (``submit(retries=...)``); one whose
+    worker died is rescheduled by Dask on another worker. The results come back in the
+    batches' order, whatever order they finished in.
+
+    Raises
+    ------
+    StudyRunError
+        If a batch still failed.
+
+    """
+    from distributed import KilledWorker
+
+    futures = [client.submit(run_chunk, item, fault, retries=retries, pure=False)
+               for item in chunks]
+    try:
+        return client.gather(futures)
+    except KilledWorker as error:
+        raise StudyRunError(f'the Dask workers running a batch died too often ({error})') \
+            from None
+    except ValueError:
+        raise
+    except Exception as error:   # a batch that failed retries + 1 times, on a worker
+        label = next((item.label for item, future in zip(chunks, futures)
+                      if future.status == 'error'), 'a batch')
+        raise StudyRunError(f'{label} failed {retries + 1} times on the cluster: '
+                            f'{type(error).__name__}: {error}') from None
+    finally:
+        client.cancel(futures)
+
+
+def over_scenarios(results, mode: str, scenarios: Sequence[Scenario]) -> Dict[str, np.ndarray]:
+    """
+    Return each robot's :data:`FIGURES` of ``mode`` over the scenario set.
+
+    ``rms`` figures: sqrt(sum_s T_s f_s^2 / sum_s T_s), T_s the scenario's duration; ``max``:
+    the largest over the scenarios; ``sum``: the total. One scenario: its own figures.
+    """
+    parts = [results[(scenario.name, mode)] for scenario in scenarios]
+    durations = np.stack([part['duration_s'] for part in parts])
+    combined = {}
+    for name, _, how in FIGURES:
+        values = np.stack([part[name] for part in parts])
+        if how == 'rms':
+            combined[name] = np.sqrt(np.sum(durations * values ** 2, axis=0)
+                                     / np.sum(durations, axis=0))
+        elif how == 'max':
+            combined[name] = np.max(values, axis=0)
+        else:
+            combined[name] = np.sum(values, axis=0)
+    return combined
 
 
 def statistics(values: np.ndarray, drawn: Mapping[str, np.ndarray]) -> Dict[str, Any]:
@@ -283,72 +538,163 @@ def paired(first: np.ndarray, second: np.ndarray) -> Dict[str, Any]:
             'mean_difference': mean, 'mean_difference_ci95': [mean - half, mean + half]}
 
 
-def summary(results, drawn: Mapping[str, np.ndarray], modes: Sequence[str],
-            scenarios: Sequence[Scenario], samples: int, matched: bool) -> Dict[str, Any]:
-    """Return the JSON-ready summary: per controller and scenario, and the paired tests."""
-    controllers = {mode: {scenario.name: {name: statistics(results[(scenario.name, mode)][name],
-                                                           drawn)
-                                          for name, _ in FIGURES}
-                          for scenario in scenarios} for mode in modes}
-    pairs = {}
+def recommend(controllers: Mapping[str, Mapping[str, Mapping[str, Any]]],
+              samples: int) -> Dict[str, Any]:
+    """
+    Return the controller the tail of :data:`PAIRED_FIGURE` recommends, and why.
+
+    The controller with the lowest :data:`TAIL` (p99) of the error over the scenario set
+    wins; within :data:`TAIL_TIE` of the best, the lowest p99 of ``peak_current_A`` decides.
+    The mean's choice is given beside it: where the two differ, the tail is what a team
+    meets on its worst robots, the mean what it meets on a typical one.
+    """
+    tails = {mode: figures[PAIRED_FIGURE][TAIL] for mode, figures in controllers.items()}
+    lowest = min(tails.values())
+    even = [mode for mode, tail in tails.items() if tail <= lowest * (1.0 + TAIL_TIE)]
+    currents = {mode: controllers[mode]['peak_current_A'][TAIL] for mode in even}
+    best = min(even, key=currents.get) if len(even) > 1 else even[0]
+    means = {mode: figures[PAIRED_FIGURE]['mean'] for mode, figures in controllers.items()}
+    by_mean = min(means, key=means.get)
+    others = ', '.join(f'{mode} {tail:.4g}' for mode, tail in tails.items() if mode != best)
+    reason = (f'{best}: the lowest {TAIL} of {PAIRED_FIGURE} over the scenario set, '
+              f'{tails[best]:.4g} m/s' + (f' (against {others})' if others else ''))
+    if len(even) > 1:
+        reason += (f'; within {TAIL_TIE:.0%} of ' + ', '.join(m for m in even if m != best)
+                   + f', and the lower {TAIL} peak current ({currents[best]:.3g} A)')
+    if by_mean != best:
+        reason += (f'; the mean alone would pick {by_mean} ({means[by_mean]:.4g} against '
+                   f'{means[best]:.4g} m/s), but its tail is longer')
+    beyond = math.ceil(0.01 * samples)
+    if samples < 100:
+        reason += (f'; with {samples} samples the {TAIL} is an interpolation of the worst '
+                   'few: use >= 1000 for a tail to argue from')
+    return {'controller': best, 'figure': PAIRED_FIGURE, 'tail': TAIL, 'tails': tails,
+            'tie_within': TAIL_TIE, 'even': even, 'by_mean': by_mean,
+            'samples_beyond_tail': beyond, 'reason': reason}
+
+
+def _paired_tests(figures: Mapping[str, Mapping[str, np.ndarray]],
+                  modes: Sequence[str]) -> Dict[str, Any]:
+    tests = {}
     for index, first in enumerate(modes):
         for second in modes[index + 1:]:
-            pairs[f'{first}_vs_{second}'] = {
-                scenario.name: paired(results[(scenario.name, first)][PAIRED_FIGURE],
-                                      results[(scenario.name, second)][PAIRED_FIGURE])
-                for scenario in scenarios}
+            tests[f'{first}_vs_{second}'] = paired(figures[first][PAIRED_FIGURE],
+                                                   figures[second][PAIRED_FIGURE])
+    return tests
+
+
+def summary(results, drawn: Mapping[str, np.ndarray], modes: Sequence[str],
+            scenarios: Sequence[Scenario], samples: int, matched: bool) -> Dict[str, Any]:
+    """
+    Return the JSON-ready summary.
+
+    ``controllers[mode][figure]``: the statistics of each robot's figure over the scenario
+    set (:func:`over_scenarios`); ``paired['a_vs_b']``: :func:`paired` on the same robots;
+    ``recommendation``: :func:`recommend`; ``by_scenario[scenario]``: the same
+    ``controllers`` and ``paired`` for each scenario alone.
+    """
+    combined = {mode: over_scenarios(results, mode, scenarios) for mode in modes}
+    controllers = {mode: {name: statistics(combined[mode][name], drawn)
+                          for name in FIGURE_NAMES} for mode in modes}
+    by_scenario = {}
+    for scenario in scenarios:
+        alone = {mode: results[(scenario.name, mode)] for mode in modes}
+        by_scenario[scenario.name] = {
+            'controllers': {mode: {name: statistics(alone[mode][name], drawn)
+                                   for name in FIGURE_NAMES} for mode in modes},
+            'paired': _paired_tests(alone, modes)}
     return {'samples': samples, 'scenarios': [scenario.name for scenario in scenarios],
             'design': 'matched' if matched else 'nominal', 'traction_limit': False,
-            'paired_figure': PAIRED_FIGURE, 'controllers': controllers, 'paired': pairs}
+            'not_available': dict(NOT_AVAILABLE), 'paired_figure': PAIRED_FIGURE,
+            'controllers': controllers, 'paired': _paired_tests(combined, modes),
+            'recommendation': recommend(controllers, samples), 'by_scenario': by_scenario}
 
 
 def csv_rows(results, drawn: Mapping[str, np.ndarray], modes: Sequence[str],
              scenarios: Sequence[Scenario]) -> Tuple[List[str], List[List[Any]]]:
     """Return the header and one row per (sample, scenario, mode)."""
-    header = ['sample', 'scenario', 'mode', *drawn, *(name for name, _ in FIGURES)]
+    header = ['sample', 'scenario', 'mode', *drawn, *FIGURE_NAMES]
     rows = []
     for scenario in scenarios:
         for mode in modes:
             figures = results[(scenario.name, mode)]
-            count = len(figures[PAIRED_FIGURE])
-            for index in range(count):
+            for index in range(len(figures[PAIRED_FIGURE])):
                 rows.append([index, scenario.name, mode,
                              *(float(column[index]) for column in drawn.values()),
-                             *(float(figures[name][index]) for name, _ in FIGURES)])
+                             *(float(figures[name][index]) for name in FIGURE_NAMES)])
     return header, rows
 
 
+def worst_config(flat: Mapping[str, Any], overrides: Mapping[str, Any], mode: str,
+                 sample: Mapping[str, float], *, matched: bool, comment: str) -> str:
+    """
+    Return a params file that reruns one sample with ``ssl_omni run --config FILE``.
+
+    ``/**`` holds the configuration, ``overrides`` and the controller of ``mode`` (and, with
+    ``matched``, the sample's values too); ``omni_plant`` the sample's values, so the
+    controller node is designed as in the study and the plant node is the sampled robot.
+    """
+    common = {**flat, **overrides, **dict(CONTROLLERS[mode])}
+    if matched:
+        common.update(sample)
+    document = {'/**': {'ros__parameters': _nested(common)}}
+    if sample:
+        document['omni_plant'] = {'ros__parameters': _nested(sample)}
+    lines = ''.join(f'# {line}\n' for line in comment.splitlines())
+    return lines + yaml.safe_dump(document, sort_keys=False, default_flow_style=None)
+
+
+def _nested(flat: Mapping[str, Any]) -> Dict[str, Any]:
+    tree: Dict[str, Any] = {}
+    for name, value in flat.items():
+        *sections, key = name.split('.')
+        node = tree
+        for section in sections:
+            node = node.setdefault(section, {})
+        node[key] = list(value) if isinstance(value, tuple) else value
+    return tree
+
+
 def format_summary(document: Mapping[str, Any]) -> str:
-    """Return the summary as text: the tails per controller and the paired comparisons."""
+    """Return the summary as text: the tails per controller, the paired tests, the choice."""
     lines = [f"{document['samples']} sampled robots, controllers designed for the "
-             f"{document['design']} robot; reference without the floor's traction limit "
-             '(not batched yet)']
-    for mode, by_scenario in document['controllers'].items():
-        for scenario, figures in by_scenario.items():
-            lines.append(f'{mode} on {scenario}:')
-            lines.append(f'    {"figure":26s} {"median":>11s} {"p90":>11s} {"p99":>11s} '
-                         f'{"worst":>11s}  worst sample')
-            for name in (PAIRED_FIGURE, 'peak_current_A', 'rms_current_A',
-                         'saturated_fraction', 'copper_loss_J', 'final_position_error_m'):
-                stats = figures[name]
-                worst = stats['worst_sample']
-                where = ', '.join(f'{key}={value:.4g}' for key, value in worst.items()
-                                  if key != 'index')
-                lines.append(f"    {name:26s} {stats['median']:11.4g} {stats['p90']:11.4g} "
-                             f"{stats['p99']:11.4g} {stats['worst']:11.4g}  #{worst['index']}"
-                             + (f' ({where})' if where else ''))
-    for pair, by_scenario in document['paired'].items():
-        first, second = pair.split('_vs_')
-        for scenario, test in by_scenario.items():
-            low, high = test['ci95']
-            lines.append(f'{first} beats {second} on {scenario} ({PAIRED_FIGURE}): '
-                         f"P = {test['p_better']:.3f} [95% {low:.3f}, {high:.3f}]; mean "
-                         f"difference {test['mean_difference']:+.4g} "
-                         f"[{test['mean_difference_ci95'][0]:+.4g}, "
-                         f"{test['mean_difference_ci95'][1]:+.4g}]")
-            tails = {mode: document['controllers'][mode][scenario][PAIRED_FIGURE]['p99']
-                     for mode in (first, second)}
-            best = min(tails, key=tails.get)
-            lines.append(f'    by the tail (p99 of {PAIRED_FIGURE}): {best} '
-                         f'({tails[first]:.4g} against {tails[second]:.4g})')
+             f"{document['design']} robot; reference without the floor's traction limit and "
+             'no slip figures (the batch has no traction model yet)',
+             'over the scenario set (' + ', '.join(document['scenarios']) + '):']
+    for mode, figures in document['controllers'].items():
+        lines += _format_tails(mode, figures)
+    for pair, test in document['paired'].items():
+        lines.append(_format_pair(pair, test, 'the scenario set'))
+    if len(document['scenarios']) > 1:
+        for scenario, alone in document['by_scenario'].items():
+            lines.append(f'on {scenario} alone:')
+            for mode, figures in alone['controllers'].items():
+                lines += _format_tails(mode, figures, (PAIRED_FIGURE, 'peak_current_A'))
+            for pair, test in alone['paired'].items():
+                lines.append(_format_pair(pair, test, scenario))
+    lines.append('recommendation (from the tail, not the mean): '
+                 + document['recommendation']['reason'])
     return '\n'.join(lines)
+
+
+def _format_tails(mode: str, figures: Mapping[str, Any],
+                  names: Sequence[str] = SHOWN_FIGURES) -> List[str]:
+    lines = [f'  {mode}:', f'    {"figure":24s} {"median":>11s} {"p90":>11s} {"p99":>11s} '
+             f'{"worst":>11s}  worst sample']
+    for name in names:
+        stats = figures[name]
+        worst = stats['worst_sample']
+        where = ', '.join(f'{key}={value:.6g}' for key, value in worst.items() if key != 'index')
+        lines.append(f"    {name:24s} {stats['median']:11.4g} {stats['p90']:11.4g} "
+                     f"{stats['p99']:11.4g} {stats['worst']:11.4g}  #{worst['index']}"
+                     + (f' ({where})' if where else ''))
+    return lines
+
+
+def _format_pair(pair: str, test: Mapping[str, Any], where: str) -> str:
+    first, second = pair.split('_vs_')
+    low, high = test['ci95']
+    mean_low, mean_high = test['mean_difference_ci95']
+    return (f'  {first} beats {second} on the same robot over {where} ({PAIRED_FIGURE}): '
+            f"P = {test['p_better']:.3f} [95% {low:.3f}, {high:.3f}]; mean difference "
+            f"{test['mean_difference']:+.4g} [{mean_low:+.4g}, {mean_high:+.4g}] m/s")

@@ -240,3 +240,91 @@ def plot_run(record, scenario, path: str, *, title: str = '') -> None:
     path_axes.legend(loc='best', fontsize='small')
     figure.suptitle(title or f'{record.scenario}, {record.mode}')
     save_figure(figure, path)
+
+
+def empirical_cdf(values: Sequence[float]):
+    """Return (x, P): the sorted values and P(X <= x) = (k + 1) / N at the k-th of them."""
+    ordered = np.sort(np.asarray(values, dtype=float))
+    return ordered, np.arange(1, ordered.size + 1) / ordered.size
+
+
+def montecarlo_figure(*, title: str, panels: Sequence, worst: dict,
+                      tail: float = 0.99) -> Figure:
+    """
+    Return the figure of a Monte Carlo study: a CDF per controller, the worst parameters.
+
+    Parameters
+    ----------
+    title : str
+        The figure's title.
+    panels : sequence of (label, {controller: values})
+        One panel per figure: each controller's empirical CDF (:func:`empirical_cdf`, a step
+        line, in the order given) and a dotted line at its ``tail`` quantile.
+    worst : {controller: {parameter: (value, configured value)}}
+        The worst sample of each controller: its parameters relative to the configured ones,
+        as grouped bars (a note when nothing was varied).
+    tail : float
+        The quantile marked on every panel (0.99: the p99).
+
+    """
+    figure = Figure(figsize=(12.0, 3.6 * math.ceil((len(panels) + 1) / 3)),
+                    layout='constrained')
+    rows = math.ceil((len(panels) + 1) / 3)
+    grid = figure.add_gridspec(rows, 3)
+    colours = _cycle_colours()
+    for number, (label, by_controller) in enumerate(panels):
+        axes = figure.add_subplot(grid[number // 3, number % 3])
+        for index, (controller, values) in enumerate(by_controller.items()):
+            x, p = empirical_cdf(values)
+            colour = colours[index % len(colours)]
+            axes.step(x, p, where='post', color=colour, lw=1.4, label=controller)
+            axes.axvline(float(np.quantile(x, tail)), color=colour, lw=0.9, ls=':')
+        axes.axhline(tail, color=COLOURS['reference'], lw=0.6, ls='--')
+        axes.set_xlabel(label)
+        axes.set_ylabel('P(X <= x)')
+        axes.set_ylim(0.0, 1.02)
+        axes.grid(True, alpha=0.4)
+        if number == 0:
+            axes.legend(loc='best', fontsize='small')
+    axes = figure.add_subplot(grid[len(panels) // 3, len(panels) % 3])
+    _worst_bars(axes, worst, colours)
+    figure.suptitle(title)
+    return figure
+
+
+def _cycle_colours() -> list:
+    """Return the colours of matplotlib's default property cycle."""
+    from matplotlib import rcParams
+
+    return list(rcParams['axes.prop_cycle'].by_key()['color'])
+
+
+def _worst_bars(axes, worst: dict, colours: Sequence[str]) -> None:
+    names = sorted({name for parameters in worst.values() for name in parameters})
+    axes.set_title('worst sample (RMS error): value / configured', fontsize='medium')
+    if not names:
+        axes.text(0.5, 0.5, 'no parameter varied', ha='center', va='center',
+                  transform=axes.transAxes)
+        axes.set_axis_off()
+        return
+    width = 0.8 / max(len(worst), 1)
+    for index, (controller, parameters) in enumerate(worst.items()):
+        ratios = np.array([parameters[name][0] / parameters[name][1] if parameters[name][1]
+                           else math.nan for name in names])
+        positions = np.arange(len(names)) + (index - (len(worst) - 1) / 2) * width
+        # Bars from 1 (the configured robot): the deviation is what matters.
+        axes.bar(positions, ratios - 1.0, width, bottom=1.0,
+                 color=colours[index % len(colours)], label=controller)
+        for position, name, ratio in zip(positions, names, ratios):
+            axes.annotate(f'{parameters[name][0]:.4g}', (position, ratio), fontsize='x-small',
+                          ha='center', va='bottom' if ratio >= 1.0 else 'top')
+    axes.axhline(1.0, color=COLOURS['reference'], lw=0.8)
+    axes.set_xticks(np.arange(len(names)), names, rotation=20, fontsize='small')
+    axes.set_ylabel('value / configured')
+    axes.legend(loc='best', fontsize='small')
+
+
+def plot_montecarlo(path: str, *, title: str, panels: Sequence, worst: dict,
+                    tail: float = 0.99) -> None:
+    """Write :func:`montecarlo_figure` to ``path`` as PNG."""
+    save_figure(montecarlo_figure(title=title, panels=panels, worst=worst, tail=tail), path)
