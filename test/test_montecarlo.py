@@ -11,6 +11,8 @@ one sample against its single-robot run.
 
 import json
 import os
+import subprocess
+import sys
 
 import numpy as np
 from numpy.testing import assert_allclose
@@ -350,3 +352,27 @@ def test_the_plot_and_the_worst_samples_params_files(tmp_path, capsys):
                                   command_rate_hz=1000.0), scenario)
     figures = run_figures(report, float(np.mean(plant.robot.wheel_distances)))
     assert_allclose(figures['rms_error_combined_mps'], stats['worst'], rtol=1e-9)
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_ssl_omni_run_reruns_the_worst_sample_over_dds(tmp_path, capsys):
+    """``ssl_omni run --config worst_lqr.yaml`` (the nodes over DDS) prints the study's worst."""
+    scenario = tmp_path / 'short.yaml'
+    scenario.write_text('duration: 0.4\nsegments:\n  - {t: 0.0, twist: [1.0, 0.0, 0.0]}\n'
+                        '  - {t: 0.2, twist: [0.0, 0.5, 3.0]}\n')
+    assert main(['montecarlo', '--config', CONFIG, '--samples', '4', '--vary',
+                 'robot.mass=normal:0.2', 'robot.inertia=uniform:0.7:1.3', '--modes', 'lqr',
+                 '--scenarios', str(scenario), '--worst-dir', str(tmp_path), '--json']) == 0
+    document = json.loads(capsys.readouterr().out)
+    command = document['rerun']['lqr']['commands'][0].split()
+    assert command[:2] == ['ssl_omni', 'run']
+    result = subprocess.run([sys.executable, '-m', 'ssl_omni_sim.cli.main', *command[1:],
+                             '--json'], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    error = json.loads(result.stdout)['rms_error']
+    plant = load_config(document['rerun']['lqr']['config'], node_name='omni_plant')[1]
+    distance = float(np.mean(plant.robot.wheel_distances))
+    combined = np.sqrt(error[0] ** 2 + error[1] ** 2 + (distance * error[2]) ** 2)
+    assert_allclose(combined, document['controllers']['lqr']['rms_error_mps']['worst'],
+                    rtol=1e-9)
