@@ -152,6 +152,12 @@ def test_a_sample_the_schema_refuses_names_itself():
     (['--samples', '2', '--scenarios', 'nowhere'], "unknown scenario 'nowhere'"),
     (['--samples', '2', '--vary', 'robot.mass=normal_abs:-1:0.1'], 'sample 0'),
     (['--samples', '2', '--out', '/nonexistent/mc.csv'], '--out'),
+    (['--samples', '2', '--plot', '/nonexistent/mc.png'], '--plot'),
+    (['--samples', '2', '--plot', 'mc.jpg'], 'ending in .png'),
+    (['--samples', '2', '--worst-dir', '/nonexistent'], '--worst-dir: must be an existing'),
+    (['--samples', '2', '--retries', '-1'], '--retries: must be >= 0'),
+    (['--samples', '2', '--jobs', '0'], '--jobs: must be >= 1'),
+    (['--samples', '2', '--modes', 'lqr,lqr'], 'each mode once'),
 ])
 def test_bad_input_ends_with_exit_code_2_and_one_line(capsys, arguments, message):
     """Every invalid input: exit code 2, one line on stderr, before any run."""
@@ -187,7 +193,8 @@ def _chunked_and_whole(jobs):
     flat, base = _config()
     drawn = draw_samples([parse_variation('robot.mass=normal:0.1')], base, 5, seed=9)
     samples = sample_params(flat, drawn, OVERRIDES)
-    scenarios = [get_scenario('step')]
+    # Half a second of the step scenario's first two segments: each batch is quick.
+    scenarios = [Scenario('short', (0.0, 0.25), ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0)), 0.5)]
     whole = run_study(base, samples, ['lqr'], scenarios)
     chunked = run_study(base, samples, ['lqr'], scenarios, chunk=2, jobs=jobs)
     assert whole.keys() == chunked.keys()
@@ -201,9 +208,8 @@ def test_the_figures_do_not_depend_on_the_chunks():
     _chunked_and_whole(jobs=1)
 
 
-@pytest.mark.slow
 def test_the_figures_do_not_depend_on_the_workers():
-    """The same on 2 worker processes (a fork server: about 20 s to start on 2 busy cores)."""
+    """The same on 2 worker processes (a fork server: some seconds to start on 2 busy cores)."""
     _chunked_and_whole(jobs=2)
 
 
@@ -327,6 +333,8 @@ def test_the_empirical_cdf_and_the_plotted_lines():
     bars = figure.axes[1].patches
     assert len(bars) == 1
     assert_allclose((bars[0].get_y(), bars[0].get_height()), (1.0, 0.1), rtol=1e-12)
+    nothing = montecarlo_figure(title='t', panels=[('error', values)], worst={'lqr': {}})
+    assert [text.get_text() for text in nothing.axes[1].texts] == ['no parameter varied']
 
 
 def test_the_plot_and_the_worst_samples_params_files(tmp_path, capsys):
