@@ -176,8 +176,8 @@ def test_what_the_plant_does_not_batch_yet_is_refused(change, message):
         BatchPlant([base, flat])
 
 
-def test_mixed_wheel_counts_and_the_traction_limit_are_refused():
-    """One wheel count per batch; the floor's traction limit of the reference is not batched."""
+def test_mixed_wheel_counts_are_refused():
+    """One wheel count per batch (the traction limit is pinned in test_batch_controller.py)."""
     base = _base()
     three = load_config(CONFIG, {'controller.traction_limit': False,
                                  'robot.wheel_angles_deg': [30.0, 150.0, 270.0],
@@ -186,13 +186,6 @@ def test_mixed_wheel_counts_and_the_traction_limit_are_refused():
         BatchPlant([base, three])
     with pytest.raises(BatchError, match='same wheel count'):
         BatchController([base, three])
-    with pytest.raises(BatchError, match='traction_limit is not batched'):
-        BatchController([load_config(CONFIG)[1]])
-    for name in ('traction_allocation', 'feedforward_velocity_product'):
-        refused = load_config(CONFIG, {'controller.traction_limit': False,
-                                       f'controller.{name}': True})[1]
-        with pytest.raises(BatchError, match=f'{name} is not batched'):
-            BatchController([base, refused])
     with pytest.raises(BatchError, match='at least one robot'):
         BatchPlant([])
 
