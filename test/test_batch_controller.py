@@ -299,6 +299,17 @@ def test_the_plane_program_is_the_single_vertex_program():
     assert np.sum((best > 1e-3) & (best < 1.0 - 1e-3)) > 100
 
 
+def test_many_designs_each_with_its_own_floor():
+    """Ten designs (the stacked law), masses and CM heights apart: each robot's own floor."""
+    params = [_params(FOUR, **{'robot.mass': 2.0 + 0.1 * k, 'floor.cm_height': 0.04 + 0.005 * k,
+                               'controller.traction_allocation': k % 2 == 0})
+              for k in range(10)]
+    singles = _run_singles(params, steps=700)
+    batch = BatchController(params)
+    assert batch.design_count == 10 > batch_controller.STACKED_DESIGNS
+    _assert_pinned(_replay(batch, singles), singles)
+
+
 def test_five_wheels_vector_robot_by_robot():
     """Two free directions: the single's linear program per robot, the same outputs."""
     params = [_params([0.0, 72.0, 144.0, 216.0, 288.0], **{'controller.traction_allocation': v})

@@ -38,7 +38,7 @@ from ssl_omni_control.model.dynamics import coulomb_torque, OmniModel
 from ssl_omni_control.model.floor import FloorModel
 from ssl_omni_control.model.schema import OmniParams
 from ssl_omni_sim.batch.plant import _row_max, BatchError, common_value
-from ssl_omni_sim.batch.traction_limit import BatchFloor, velocity_products, wrenches
+from ssl_omni_sim.batch.traction_limit import BatchFloor, products, velocity_products, wrenches
 
 #: Above this many distinct designs the law runs as one stacked product (einsum) rather
 #: than one matrix product per design.
@@ -330,10 +330,10 @@ class BatchController:
             return short, None
         if short.size == floor.count:
             # Every robot limited (a common step of a batch with one command): no copies.
-            per_unit = np.einsum('kij,kj->ki', floor.inertia, wanted)
+            per_unit = products(floor.inertia, wanted)
             share = floor.traction_scale(per_unit, whole - per_unit, self._limit_vectoring)
             return np.arange(self.count)[robots], share
-        per_unit = np.einsum('kij,kj->ki', floor.inertia[short], wanted[short])
+        per_unit = products(floor.inertia[short], wanted[short])
         share = floor.traction_scale(per_unit, whole[short] - per_unit,
                                      self._limit_vectoring[short], short)
         return np.arange(self.count)[robots][short], share
@@ -412,7 +412,7 @@ class BatchController:
         robots = self._producing
         if robots is not None:
             # The velocity product c(v_ref) of MODEL_NOTES E3 in amperes, (r / k_j) (M⁺)ᵀ c.
-            extra = np.einsum('kij,kj->ki', self._product_gain, velocity_products(
+            extra = products(self._product_gain, velocity_products(
                 twist[robots], self._mass[robots], self._com_offset[robots]))
             product[robots, :n] += extra
             product[robots, 2 * n:] += extra

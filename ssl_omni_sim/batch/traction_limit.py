@@ -23,8 +23,9 @@ FloorModel            here, over the robots ``rows`` (an index array, all robots
 
 With five or more wheels (two or more free directions) torque vectoring is a linear program
 whose optimal split need not be unique: only the single's solver gives the single's split,
-so those robots call their ``FloorModel`` one at a time (measured on five wheels: about a
-millisecond per robot that needs it, and only while the floor limits it).
+so those robots call their ``FloorModel`` one at a time, at the single's cost (measured on
+five wheels: about 10 ms per robot-step, two HiGHS solves, while the floor limits it; the
+shift's solve every step). The plain split of any wheel count stays vectorised.
 """
 
 from typing import Sequence
@@ -167,7 +168,7 @@ class BatchFloor:
         length = np.hypot(x, y)
         acceleration = np.column_stack((ceiling * x / length, ceiling * y / length,
                                         np.zeros_like(x)))
-        wanted = np.einsum('kij,kj->ki', _take(self.inertia, rows), acceleration)
+        wanted = products(_take(self.inertia, rows), acceleration)
         return ceiling * self.traction_scale(wanted, np.zeros_like(wanted), vectoring, rows)
 
     def free_shift(self, wrench: np.ndarray, rows=None) -> np.ndarray:
@@ -270,6 +271,17 @@ def _balance(forces: np.ndarray, direction: np.ndarray, limits: np.ndarray) -> n
     return np.where(moving.any(axis=1), t, 0.0)
 
 
+def products(matrices: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """
+    Return each robot's matrix times its vector, (k, m, 3) by (k, 3) to (k, m).
+
+    Written out over the three columns: for these small products it is several times
+    faster than ``einsum`` or a stacked ``matmul`` at N = 10 000.
+    """
+    return (matrices[:, :, 0] * vectors[:, 0:1] + matrices[:, :, 1] * vectors[:, 1:2]
+            + matrices[:, :, 2] * vectors[:, 2:3])
+
+
 def velocity_products(twist: np.ndarray, mass: np.ndarray, com_offset: np.ndarray) -> np.ndarray:
     """
     Return c(v_r) of MODEL_NOTES E3 [N, N, N*m] per robot, (k, 3).
@@ -299,4 +311,4 @@ def wrenches(twist: np.ndarray, rate: np.ndarray, inertia: np.ndarray, mass: np.
                             + inertia[:, i, 2] * rate[:, 2] + product[:, i] for i in range(3)])
 
 
-__all__ = ['BatchFloor', 'velocity_products', 'wrenches']
+__all__ = ['BatchFloor', 'products', 'velocity_products', 'wrenches']
