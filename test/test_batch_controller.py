@@ -310,6 +310,24 @@ def test_many_designs_each_with_its_own_floor():
     _assert_pinned(_replay(batch, singles), singles)
 
 
+def test_a_command_whose_speed_overflows_keeps_its_direction():
+    """|[v, v_n]| = inf for finite components: the single's direction and speed limit."""
+    params = BATCHES['four'][:2]
+    batch = BatchController(params)
+    singles = [OmniController(p) for p in params]
+    for step in range(5):
+        time = step * batch.period
+        batch.set_command((1.7e308, -1.7e308, 0.0), time)
+        batch.set_feedback(np.zeros((2, 4)), time)
+        output = batch.step(time)
+        for index, single in enumerate(singles):
+            single.set_command((1.7e308, -1.7e308, 0.0), time)
+            single.set_feedback(np.zeros(4), time)
+            expected = single.step(time).reference.twist
+            assert_allclose(output.reference[index], expected, rtol=1e-12, atol=1e-15)
+    assert output.reference[0, 0] > 0.0 > output.reference[0, 1]
+
+
 def test_five_wheels_vector_robot_by_robot():
     """Two free directions: the single's linear program per robot, the same outputs."""
     params = [_params([0.0, 72.0, 144.0, 216.0, 288.0], **{'controller.traction_allocation': v})

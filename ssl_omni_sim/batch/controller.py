@@ -281,7 +281,15 @@ class BatchController:
     def _limit_velocity(self, twist: np.ndarray, robots=slice(None)) -> np.ndarray:
         """Apply steps 1-3 of the shaper to the twists (k, 3) of ``robots`` (indices or all)."""
         twist = np.array(twist, dtype=float)
-        speed = np.hypot(twist[:, 0], twist[:, 1])
+        with np.errstate(over='ignore'):
+            speed = np.hypot(twist[:, 0], twist[:, 1])
+        huge = speed == np.inf
+        if huge.any():
+            # |[v, v_n]| overflows for huge finite components: the direction comes from the
+            # components scaled by the larger one (as the single shaper; a factor of 0 would
+            # stop the robot).
+            twist[huge, :2] /= np.abs(twist[huge, :2]).max(axis=1)[:, None]
+            speed[huge] = np.hypot(twist[huge, 0], twist[huge, 1])
         limit = self._max_linear_velocity[robots]
         over = speed > limit
         if over.any():
