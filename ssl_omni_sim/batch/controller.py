@@ -105,8 +105,9 @@ class BatchController:
     Raises
     ------
     BatchError
-        For mixed wheel counts or control rates, a design the single controller refuses
-        (with the robot and the reason), or a feature not batched yet.
+        For mixed wheel counts or control rates, or a design the single controller refuses
+        (with the robot and the reason). Every option the single core reads is batched;
+        its run-time retune (``apply``) and slip and spin-up diagnostics are not.
 
     """
 
