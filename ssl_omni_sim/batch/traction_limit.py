@@ -226,12 +226,11 @@ def _plane_programs(f1, f0, c1, c0, free) -> np.ndarray:
         lower = ((-c1 - sign * f1) / size, (-c0 - sign * f0) / size)
         upper = ((c1 - sign * f1) / size, (c0 - sign * f0) / size)
     # L_i(s) <= U_j(s): (l1_i - u1_j) s <= u0_j - l0_i, for the moving pairs.
-    slope = lower[0][:, :, None] - upper[0][:, None, :]
-    room = upper[1][:, None, :] - lower[1][:, :, None]
-    count = f1.shape[0]
-    slope, room = slope.reshape(count, -1), room.reshape(count, -1)
+    first, second = _pair_columns(f1.shape[1])
+    slope = lower[0][:, first] - upper[0][:, second]
+    room = upper[1][:, second] - lower[1][:, first]
     if not moving.all():
-        pair = (moving[:, :, None] & moving[:, None, :]).reshape(count, -1)
+        pair = moving[:, first] & moving[:, second]
         slope, room = np.where(pair, slope, 0.0), np.where(pair, room, 0.0)
         # A wheel the free direction does not move: its own two constraints.
         still = ~moving
@@ -253,22 +252,29 @@ def _balance(forces: np.ndarray, direction: np.ndarray, limits: np.ndarray) -> n
 
     With a = f / c, b = z / c, alpha = sign(b) a, beta = |b|: the largest
     (alpha_j beta_i - alpha_i beta_j) / (beta_i + beta_j) over the pairs of moving wheels
-    gives t = -(alpha_i + alpha_j) / (beta_i + beta_j); 0 for a robot with no moving wheel.
+    (the first in the single's order where several tie) gives
+    t = -(alpha_i + alpha_j) / (beta_i + beta_j); 0 for a robot with no moving wheel.
     """
     a, b = forces / limits, direction / limits
     moving = np.abs(b) > 1e-12 * np.max(np.abs(b), axis=1, keepdims=True)
     alpha, beta = a * np.sign(b), np.abs(b)
-    total = beta[:, :, None] + beta[:, None, :]
-    pair = moving[:, :, None] & moving[:, None, :]
+    falling, rising = _pair_columns(a.shape[1])
+    alpha_falling, alpha_rising = alpha[:, falling], alpha[:, rising]
+    beta_falling = beta[:, falling]
+    beta_rising = beta[:, rising]
+    total = beta_falling + beta_rising
     with np.errstate(divide='ignore', invalid='ignore'):
-        value = (alpha[:, None, :] * beta[:, :, None] - alpha[:, :, None] * beta[:, None, :]) \
-            / total
-    value = np.where(pair, value, -np.inf).reshape(a.shape[0], -1)
-    best = np.argmax(value, axis=1)
-    falling, rising = np.divmod(best, a.shape[1])
-    robots = np.arange(a.shape[0])
-    t = -(alpha[robots, falling] + alpha[robots, rising]) / total[robots, falling, rising]
-    return np.where(moving.any(axis=1), t, 0.0)
+        value = (alpha_rising * beta_falling - alpha_falling * beta_rising) / total
+    value = np.where(moving[:, falling] & moving[:, rising], value, -np.inf)
+    best = np.argmax(value, axis=1)[:, None]
+    t = -(np.take_along_axis(alpha_falling, best, 1) + np.take_along_axis(alpha_rising, best, 1)) \
+        / np.take_along_axis(total, best, 1)
+    return np.where(moving.any(axis=1), t[:, 0], 0.0)
+
+
+def _pair_columns(count: int):
+    """Return the columns (i, j) of every ordered pair of ``count`` wheels, row-major."""
+    return np.divmod(np.arange(count * count), count)
 
 
 def products(matrices: np.ndarray, vectors: np.ndarray) -> np.ndarray:
