@@ -14,7 +14,7 @@ import time
 
 BENCHMARKS = ('bench_core', 'bench_lockstep', 'bench_plant', 'bench_nodes', 'bench_sweep',
               'bench_firmware', 'bench_identify',
-              'bench_batch', 'bench_montecarlo')  # issue 13
+              'bench_batch', 'bench_batch_controller', 'bench_montecarlo')  # issue 13
 
 
 def main(argv=None) -> int:

@@ -173,11 +173,12 @@ def test_batch_run_records_refuses_a_record_it_cannot_split(scenario_file):
 
 @pytest.mark.parametrize('overrides, reason', [
     ({}, ''),
-    ({'controller.traction_limit': True}, 'controller.traction_limit is not batched yet'),
+    ({'controller.traction_limit': True}, ''),
+    ({'controller.traction_allocation': True}, ''),
     ({'plant.model': 'rigid_body'}, "plant.model 'rigid_body' is not batched yet"),
     ({'plant.model': 'traction'}, "plant.model 'traction'"),
     ({'motor.coulomb_friction': 0.001}, 'dry friction'),
-    ({'controller.feedforward_velocity_product': True}, 'feedforward_velocity_product'),
+    ({'controller.feedforward_velocity_product': True}, ''),
 ])
 def test_batch_refusal_names_what_the_batch_does_not_take(overrides, reason):
     """The batch's own reason, without its 'robot 0:'; '' for what it takes."""
@@ -317,16 +318,16 @@ def test_the_batched_sweep_does_not_depend_on_jobs(sweeps):
 
 
 def test_the_sweep_says_which_variants_ran_single(scenario_file, tmp_path):
-    """The report's config has the traction limit on: every variant runs single, said once."""
+    """Dry friction is not batched: every variant runs single, said once, with the reason."""
     out = str(tmp_path / 'fallback.csv')
     code, stdout, stderr = _sweep(['--config', REPORT_CONFIG, '--param',
-                                   'motor.gear_ratio=3:4', '--points', '2', '--scenario',
-                                   scenario_file, '--out', out, '--engine', 'batch',
-                                   '--quiet'])
+                                   'motor.coulomb_friction=0.001:0.002', '--points', '2',
+                                   '--scenario', scenario_file, '--out', out, '--engine',
+                                   'batch', '--quiet'])
     assert code == 0, stderr
-    assert stderr == ('ssl_omni sweep: 0 of 2 variants on the batched core, 2 on the '
-                      'single-robot engine (2: controller.traction_limit is not batched yet; '
-                      'set it false)\n')
+    assert stderr.startswith('ssl_omni sweep: 0 of 2 variants on the batched core, 2 on the '
+                             'single-robot engine (2: ') and stderr.count('\n') == 1, stderr
+    assert 'dry friction' in stderr
     header, rows = _rows(out)
     assert len(rows) == 2 and all(row[-1] == '' for row in rows)
 

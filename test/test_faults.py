@@ -39,10 +39,10 @@ pytestmark = pytest.mark.ros
 
 CONFIG = config_path('itandroids_ss.yaml')
 #: The plant takes at most two steps on one command, then waits for the next (at most
-#: plant.max_wait_for_command, 0.1 s of wall time by default): on a loaded 2-core machine the controller's process is
-#: descheduled for tens of ms at times, and a plant that ran on meanwhile would drive the
-#: robot on a stale command for a delay far past the one the LQR is designed for (the loop
-#: rings at 26 rad/s). ``ssl_omni run --realtime`` does the same (waiting as long as it
+#: plant.max_wait_for_command, 0.1 s of wall time by default): on a loaded 2-core machine the
+#: controller's process is descheduled for tens of ms at times, and a plant that ran on
+#: meanwhile would drive the robot on a stale command for a delay far past the one the LQR is
+#: designed for (the loop rings at 26 rad/s). ``ssl_omni run --realtime`` does the same (waiting as long as it
 #: takes); what is tested here is what the nodes do when the other one dies or comes back.
 PLANT_PARAMETERS = {'plant.max_steps_per_command': 2}
 #: The defaults of the schema (ssl_omni_control/params.py), which the config keeps.

@@ -175,7 +175,8 @@ def test_the_command_writes_the_csv_and_the_json_summary(tmp_path, capsys):
                  str(out), '--json'])
     assert code == 0
     document = json.loads(capsys.readouterr().out)
-    assert document['samples'] == 3 and document['traction_limit'] is False
+    # The controllers keep the file's traction limit (on by default): the batch takes it.
+    assert document['samples'] == 3 and document['traction_limit'] is True
     stats = document['controllers']['lqr']['rms_error_mps']
     assert stats['median'] <= stats['p90'] <= stats['p99'] <= stats['worst']
     assert 'robot.mass' in stats['worst_sample']
@@ -353,7 +354,7 @@ def test_the_plot_and_the_worst_samples_params_files(tmp_path, capsys):
     stats = document['controllers']['siso_motor_only']['rms_error_mps']
     assert plant.robot.mass == stats['worst_sample']['robot.mass']
     assert controller.robot.mass == 2.5 and controller.controller.siso.inertia == 'motor_only'
-    assert controller.controller.traction_limit is False
+    assert controller.controller.traction_limit is True
     scenario = get_scenario('step')
     # ssl_omni run re-sends the command at 1 kHz (test_run): the same for this scenario.
     report = analyse(run_lockstep(controller, scenario, plant_params=plant,

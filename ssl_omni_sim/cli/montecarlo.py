@@ -65,7 +65,7 @@ def run_montecarlo_command(arguments: argparse.Namespace) -> int:
                          f'{arguments.worst_dir!r}')
     if arguments.samples < 1:
         raise ValueError(f'argument --samples: must be >= 1, got {arguments.samples}')
-    overrides = {'controller.traction_limit': False}
+    overrides: dict = {}
     flat, base = load_config(arguments.config, overrides)
     names = [item.strip() for item in arguments.scenarios.split(',') if item.strip()]
     if not names:
@@ -85,6 +85,7 @@ def run_montecarlo_command(arguments: argparse.Namespace) -> int:
     elapsed = time.perf_counter() - started
     document = summary(results, drawn, arguments.modes, scenarios, arguments.samples,
                        arguments.matched)
+    document['traction_limit'] = base.controller.traction_limit
     document['seed'] = seed
     document['varied'] = [variation.text for variation in arguments.vary]
     document['wall_time_s'] = elapsed

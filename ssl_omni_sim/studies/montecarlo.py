@@ -16,9 +16,9 @@ scenarios or chunking. Every controller (:data:`CONTROLLERS`) runs on the same s
 (a paired comparison): by default designed for the configuration's nominal robot (what a team
 knows) and run on the sampled plant; with ``matched`` designed for each sample. The runs are
 :func:`~ssl_omni_sim.batch.lockstep.run_batch`, so the figures are those of
-:func:`~ssl_omni_sim.studies.report.analyse` for each robot. The batch has no traction limit
-of the reference and no traction plant yet: the study sets ``controller.traction_limit``
-false and says so, and has no slip figures (:data:`NOT_AVAILABLE`).
+:func:`~ssl_omni_sim.studies.report.analyse` for each robot, the floor's traction limit of
+the reference as the configuration sets it (``traction_limit`` in the summary). The batch has
+no traction plant yet, so there are no slip figures (:data:`NOT_AVAILABLE`).
 
 A robot's figure over the scenario set (:func:`over_scenarios`) is the duration-weighted RMS
 of its RMS figures, the largest of its peaks and the sum of its energies and saturated times.
@@ -604,7 +604,7 @@ def summary(results, drawn: Mapping[str, np.ndarray], modes: Sequence[str],
                                    for name in FIGURE_NAMES} for mode in modes},
             'paired': _paired_tests(alone, modes)}
     return {'samples': samples, 'scenarios': [scenario.name for scenario in scenarios],
-            'design': 'matched' if matched else 'nominal', 'traction_limit': False,
+            'design': 'matched' if matched else 'nominal',
             'not_available': dict(NOT_AVAILABLE), 'paired_figure': PAIRED_FIGURE,
             'controllers': controllers, 'paired': _paired_tests(combined, modes),
             'recommendation': recommend(controllers, samples), 'by_scenario': by_scenario}
