@@ -165,8 +165,7 @@ def test_the_poses_are_se2_advance_pose():
 
 
 @pytest.mark.parametrize('change, message', [
-    ({'plant.model': 'rigid_body'}, "plant.model 'rigid_body' is not batched yet"),
-    ({'motor.coulomb_friction': 0.001}, 'dry friction'),
+    ({'plant.model': 'traction'}, "plant.model 'traction' is not batched yet"),
 ])
 def test_what_the_plant_does_not_batch_yet_is_refused(change, message):
     """Models the batch does not integrate are refused with the reason, not run wrongly."""

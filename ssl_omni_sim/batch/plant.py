@@ -1,5 +1,5 @@
 """
-The ``seed`` plant of N robots at once: eq. (21) behind the motor driver, exact ZOH (numpy).
+The wheel-state plants of N robots at once: eq. (21) behind the motor driver (numpy).
 
 Robot ``i`` of the batch is :class:`~ssl_omni_sim.plant.omni_plant.OmniPlant` of
 ``params[i]``, any robot, motor or wheel value per robot, a common wheel count n and plant
@@ -25,8 +25,16 @@ driver mode switch (``|d|∞ + |omega'(0)|∞ h φ1(‖A‖∞ h) >= V_s / (K N)
 own :class:`~ssl_omni_sim.plant.integrators.exact.ExactIntegrator`, switches located inside
 the step: the same integrator, not a second one.
 
-Not in the batch yet (refused with the reason): ``rigid_body`` and ``traction``, dry
-friction (``motor.coulomb_friction``, ``wheel.coulomb_friction`` > 0).
+``seed`` with dry friction (``motor.coulomb_friction``, ``wheel.coulomb_friction`` > 0,
+``T_c tanh(omega / plant.coulomb_speed)``) and ``rigid_body`` (Newton-Euler with the CM
+offset: the velocity-product term of MODEL_NOTES E3) are not linear per mode; the single
+plant integrates them with its general integrator (integrating-factor RK4, Lawson), and the
+batch with the same scheme vectorised, :class:`~ssl_omni_sim.batch.general.BatchGeneral`
+(a robot whose step may switch a driver mode again stepped alone on its own single-robot
+integrator). A batch with any such robot steps every robot that way (a ``seed`` robot
+without dry friction then has a zero remainder: its step is the exact ZOH again).
+
+Not in the batch yet (refused with the reason): ``traction``.
 """
 
 import math
@@ -38,8 +46,11 @@ from scipy.linalg import expm
 from ssl_omni_control.model import se2
 from ssl_omni_control.model.dynamics import coulomb_torque, OmniModel
 from ssl_omni_control.model.schema import OmniParams
+from ssl_omni_sim.batch.general import BatchGeneral
 from ssl_omni_sim.plant.effects import plant_effects
-from ssl_omni_sim.plant.integrators.exact import ExactIntegrator
+from ssl_omni_sim.plant.integrators.exact import exact_applies, ExactIntegrator
+from ssl_omni_sim.plant.integrators.general import GeneralIntegrator
+from ssl_omni_sim.plant.omni_plant import DEFAULT_MAX_SUBSTEP
 from ssl_omni_sim.plant.system import EffectSum
 
 #: Steps of encoder noise drawn at a time from each robot's generator (the stream is the
@@ -101,19 +112,20 @@ def wheel_state_space(models: Sequence[OmniModel]):
     return -damping[:, None, None] * inverse, gain[:, None, None] * inverse
 
 
-def batched_augmented_zoh(state: np.ndarray, inputs: np.ndarray, period: float) -> np.ndarray:
+def batched_augmented_zoh(state: np.ndarray, inputs: np.ndarray, period) -> np.ndarray:
     """
     Return G, shape (N, 2n, 2n): ``[omega(h); Δtheta] = G [omega(0); u]`` per robot.
 
     Van Loan's block exponential, as :func:`~ssl_omni_sim.plant.linear.augmented_zoh`, of
-    ``[[A, 0, B], [I, 0, 0], [0, 0, 0]] h`` for the whole batch in one ``expm`` call.
+    ``[[A, 0, B], [I, 0, 0], [0, 0, 0]] h`` for the whole batch in one ``expm`` call; h
+    [s] is one step for all, or one per robot, shape (N,).
     """
     count, n = state.shape[0], state.shape[1]
     augmented = np.zeros((count, 3 * n, 3 * n))
     augmented[:, :n, :n] = state
     augmented[:, :n, 2 * n:] = inputs
     augmented[:, n:2 * n, :n] = np.eye(n)
-    exponential = expm(augmented * period)
+    exponential = expm(augmented * np.reshape(period, (-1, 1, 1)))
     flow = np.empty((count, 2 * n, 2 * n))
     flow[:, :, :n] = exponential[:, :2 * n, :n]
     flow[:, :, n:] = exponential[:, :2 * n, 2 * n:]
@@ -131,12 +143,13 @@ def arc_coefficients(angle: np.ndarray):
 
 
 def advance_poses(pose: np.ndarray, travel: np.ndarray, start_twist: np.ndarray,
-                  end_twist: np.ndarray, period: float) -> np.ndarray:
+                  end_twist: np.ndarray, period) -> np.ndarray:
     """
     Return the poses (N, 3) after a step: :func:`se2.advance_pose` for every robot.
 
     ``travel`` (N, 3) is ``∫ [v, v_n, omega] dt`` over the step (body frame), the twists
-    (N, 3) those at its start and end: ``g(h) = g(0) exp(Ω)`` with the second Magnus term.
+    (N, 3) those at its start and end: ``g(h) = g(0) exp(Ω)`` with the second Magnus term;
+    ``period`` [s] one for all or one per robot, shape (N,).
     """
     factor = period * period / 12.0
     v0, n0, w0 = start_twist[:, 0], start_twist[:, 1], start_twist[:, 2]
@@ -187,17 +200,19 @@ def _check(params: Sequence[OmniParams]) -> None:
     common_value(params, lambda p: p.robot.wheel_count, 'wheel count')
     common_value(params, lambda p: p.plant.rate_hz, 'plant.rate_hz')
     for index, p in enumerate(params):
-        if p.plant.model != 'seed':
+        if p.plant.model not in ('seed', 'rigid_body'):
             raise BatchError(f'robot {index}: plant.model {p.plant.model!r} is not batched '
-                             "yet (only 'seed')")
-        if coulomb_torque(p.motor, p.wheel) > 0.0:
-            raise BatchError(f'robot {index}: dry friction (motor.coulomb_friction, '
-                             'wheel.coulomb_friction > 0) is not batched yet')
+                             "yet (only 'seed' and 'rigid_body')")
+
+
+def _exact(params: OmniParams) -> bool:
+    """Return whether the single plant of ``params`` takes the exact integrator."""
+    return params.plant.model == 'seed' and coulomb_torque(params.motor, params.wheel) == 0.0
 
 
 class BatchPlant:
     """
-    N ``seed`` plants stepped together at ``plant.rate_hz`` (see the module).
+    N ``seed`` or ``rigid_body`` plants stepped together at ``plant.rate_hz`` (see the module).
 
     Parameters
     ----------
@@ -207,8 +222,8 @@ class BatchPlant:
     Raises
     ------
     BatchError
-        For an empty batch, mixed wheel counts or plant rates, a plant model other than
-        ``seed``, or dry friction.
+        For an empty batch, mixed wheel counts or plant rates, or a plant model not batched
+        yet (``traction``).
 
     """
 
@@ -260,7 +275,14 @@ class BatchPlant:
         self._seeds = [p.plant.noise_seed for p in params]
         self._timeout_steps = np.array([p.plant.command_timeout for p in params]) / period \
             - 1e-9
-        self._integrators: Dict[int, ExactIntegrator] = {}
+        self._integrators: Dict[int, object] = {}
+        #: The general integrator of the batch, None where every robot is exact (``seed``
+        #: without dry friction).
+        self.general = None
+        if not all(_exact(p) for p in params):
+            inverse = np.stack([np.linalg.inv(model.H_j) for model in models])
+            self.general = BatchGeneral(models, state, inputs, inverse, period,
+                                        DEFAULT_MAX_SUBSTEP, batched_augmented_zoh)
         #: Robot-steps integrated by the batch's fast path and by the located fallback.
         self.fast_steps = 0
         self.located_steps = 0
@@ -309,22 +331,37 @@ class BatchPlant:
         np.clip(currents, -limit, limit, out=self._command)
         self._since_command[:] = 0.0
 
-    def _integrator(self, index: int) -> ExactIntegrator:
-        """Return the single plant's exact integrator of robot ``index`` (built once)."""
-        integrator = self._integrators.get(index)
-        if integrator is None:
+    def _integrator(self, index: int):
+        """
+        Return the single plant's step of robot ``index`` (built once): ``f(speeds, u)``.
+
+        The exact integrator where :func:`exact_applies`, else the general one, as
+        :class:`~ssl_omni_sim.plant.omni_plant.OmniPlant` chooses.
+        """
+        step = self._integrators.get(index)
+        if step is None:
             model = self.models[index]
             base, driver, further = plant_effects(model)
-            integrator = ExactIntegrator(EffectSum(base, driver, further), self.period,
-                                         self._twist_map[index], self._projector[index])
-            self._integrators[index] = integrator
-        return integrator
+            system = EffectSum(base, driver, further)
+            if exact_applies(system) is None:
+                step = ExactIntegrator(system, self.period, self._twist_map[index],
+                                       self._projector[index]).step
+            else:
+                general = GeneralIntegrator(system, self.period, DEFAULT_MAX_SUBSTEP)
+                extra = np.zeros(0)
+
+                def step(speeds, command, general=general, extra=extra):
+                    return general.step(speeds, extra, command)
+            self._integrators[index] = step
+        return step
 
     def step(self) -> BatchSample:
         """Advance every robot one step of ``1 / plant.rate_hz``; return the batch sample."""
         period = self.period
         tripped = self._since_command >= self._timeout_steps
         command = np.where(tripped[:, None], 0.0, self._command)
+        if self.general is not None:
+            return self._general_step(command)
         speeds = self._speeds
         stimulus = np.concatenate((speeds, command), axis=1)
         rows = self._rows
@@ -343,19 +380,8 @@ class BatchPlant:
         squares = np.einsum('ni,ni->n', command, command)
         copper = self._resistance * squares * period
         electrical = copper + self._emf * np.einsum('ni,ni->n', command, travel)
-        applied = command.copy()
-        limited = np.zeros(self.count, bool)
-        for index in np.flatnonzero(located).tolist():
-            self._located(index, command[index], new_speeds, travel, applied, limited, pose,
-                          new_twist, copper, electrical)
-        self.located_steps += int(located.sum())
-        self.fast_steps += self.count - int(located.sum())
-        self._electrical += electrical
-        self._copper += copper
-        self._speeds = new_speeds
-        self._angles += travel
-        self._pose, self._twist = pose, new_twist
-        self._since_command += 1.0
+        applied, limited = self._settle(command, located, new_speeds, travel, pose, new_twist,
+                                        copper, electrical)
         null = result[:, rows['null']]
         if located.any():
             null = np.einsum('nij,nj->ni', self._projector, new_speeds)
@@ -363,12 +389,56 @@ class BatchPlant:
                            pose, np.sqrt(np.einsum('ni,ni->n', null, null)), self._electrical,
                            self._copper)
 
+    def _general_step(self, command: np.ndarray) -> BatchSample:
+        """Advance every robot on the general integrator (see the module)."""
+        result = self.general.step(self._speeds, command, self._modal, self._half_band,
+                                   self._input_factor, self._emf, self._resistance)
+        speeds, travel = result.speeds, result.travel
+        electrical, copper = result.electrical, result.copper
+        pose, twist = self._pose, self._twist
+        twist_map = self._twist_map
+        for length, angle, end_speeds in result.pieces:
+            end_twist = np.einsum('nij,nj->ni', twist_map, end_speeds)
+            pose = advance_poses(pose, np.einsum('nij,nj->ni', twist_map, angle), twist,
+                                 end_twist, length)
+            twist = end_twist
+        applied, limited = self._settle(command, result.located, speeds, travel, pose, twist,
+                                        copper, electrical)
+        null = np.einsum('nij,nj->ni', self._projector, speeds)
+        return BatchSample(speeds, self._measure(speeds), applied, limited, twist, pose,
+                           np.sqrt(np.einsum('ni,ni->n', null, null)), self._electrical,
+                           self._copper)
+
+    def _settle(self, command: np.ndarray, located: np.ndarray, speeds: np.ndarray,
+                travel: np.ndarray, pose: np.ndarray, twist: np.ndarray, copper: np.ndarray,
+                electrical: np.ndarray):
+        """
+        Step the ``located`` robots alone, then take the step's state; return the driver's.
+
+        The arrays (N, ...) hold the batch's step and are overwritten for those robots;
+        returns (applied currents (N, n) [A], voltage-limited (N,)).
+        """
+        applied = command.copy()
+        limited = np.zeros(self.count, bool)
+        for index in np.flatnonzero(located).tolist():
+            self._located(index, command[index], speeds, travel, applied, limited, pose,
+                          twist, copper, electrical)
+        self.located_steps += int(located.sum())
+        self.fast_steps += self.count - int(located.sum())
+        self._electrical += electrical
+        self._copper += copper
+        self._speeds = speeds
+        self._angles += travel
+        self._pose, self._twist = pose, twist
+        self._since_command += 1.0
+        return applied, limited
+
     def _located(self, index: int, command: np.ndarray, speeds: np.ndarray,
                  travel: np.ndarray, applied: np.ndarray, limited: np.ndarray,
                  pose: np.ndarray, twist: np.ndarray, copper: np.ndarray,
                  electrical: np.ndarray) -> None:
         """Step robot ``index`` alone on the single plant's integrator (mode switches)."""
-        result = self._integrator(index).step(self._speeds[index].copy(), command.copy())
+        result = self._integrator(index)(self._speeds[index].copy(), command.copy())
         twist_map = self._twist_map[index]
         robot_pose = tuple(self._pose[index].tolist())
         robot_twist = tuple(self._twist[index].tolist())
