@@ -164,17 +164,6 @@ def test_the_poses_are_se2_advance_pose():
         assert_allclose(result[index], expected, rtol=0.0, atol=1e-14)
 
 
-@pytest.mark.parametrize('change, message', [
-    ({'plant.model': 'traction'}, "plant.model 'traction' is not batched yet"),
-])
-def test_what_the_plant_does_not_batch_yet_is_refused(change, message):
-    """Models the batch does not integrate are refused with the reason, not run wrongly."""
-    base = _base()
-    flat = load_config(CONFIG, {'controller.traction_limit': False, **change})[1]
-    with pytest.raises(BatchError, match=message):
-        BatchPlant([base, flat])
-
-
 def test_mixed_wheel_counts_and_the_traction_limit_are_refused():
     """One wheel count per batch; the floor's traction limit of the reference is not batched."""
     base = _base()

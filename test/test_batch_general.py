@@ -8,89 +8,41 @@ difference is the order of the floating-point operations; measured below 2e-12).
 remainder N(omega) is checked against the plant's own effects through H_j⁻¹.
 """
 
-from dataclasses import replace
-import os
-
+from batch_helpers import (assert_pinned, base_params, robot, run_both, SCENARIO,
+                           SIGNALS, variants)
 import numpy as np
 from numpy.testing import assert_allclose, assert_array_equal
 import pytest
-
 from ssl_omni_control.model.dynamics import OmniModel
 from ssl_omni_sim.batch.lockstep import run_batch
 from ssl_omni_sim.batch.plant import BatchPlant
 from ssl_omni_sim.plant.effects import plant_effects
 from ssl_omni_sim.plant.omni_plant import OmniPlant
 from ssl_omni_sim.plant.system import EffectSum
-from ssl_omni_sim.studies.config import load_config
-from ssl_omni_sim.studies.lockstep import run_lockstep
-from ssl_omni_sim.studies.scenarios import random_scenario
 
-CONFIG = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'config',
-                      'itandroids_ss.yaml')
 #: Agreement with the single plant, relative to each signal's largest value: the same
 #: integrator; what differs is round-off.
 RELATIVE = 1e-9
-SIGNALS = ('reference', 'twist', 'pose', 'currents', 'applied_currents', 'wheel_speeds')
-#: 1.1 s of random twists, spins up to 6 rad/s (the velocity product matters).
-SCENARIO = random_scenario(1, segments=2, hold=0.3)
-
-
-def _robot(base, model, *, mass=2.5, mode='lqr', driver='voltage_limited', noise=0.0,
-           supply=24.0, motor_friction=0.0, wheel_friction=0.0, coulomb_speed=0.1):
-    return base.replace(
-        robot=replace(base.robot, mass=mass),
-        motor=replace(base.motor, supply_voltage=supply, coulomb_friction=motor_friction),
-        wheel=replace(base.wheel, coulomb_friction=wheel_friction),
-        controller=replace(base.controller, mode=mode, max_linear_velocity=3.5,
-                           max_linear_acceleration=12.0),
-        plant=replace(base.plant, model=model, driver=driver, encoder_noise_std=noise,
-                      noise_seed=int(mass * 100), coulomb_speed=coulomb_speed))
-
-
-def _variants(model):
-    """Return (controllers, plants): dry friction of every kind, both drivers, model error."""
-    base = load_config(CONFIG, {'controller.traction_limit': False})[1]
-    controllers = [
-        _robot(base, model, motor_friction=0.002),
-        # A stiff regularisation: six sub-steps per plant step for this robot only.
-        _robot(base, model, mass=3.0, mode='siso', noise=0.5, wheel_friction=0.01,
-               coulomb_speed=0.02),
-        _robot(base, model, mass=2.0, driver='ideal_current', noise=0.2,
-               motor_friction=0.004, coulomb_speed=0.5),
-        _robot(base, model, mass=2.7),                                 # no dry friction
-        _robot(base, model, mass=2.6, motor_friction=0.003),
-    ]
-    plants = list(controllers)
-    # Half the supply its controller expects: the drivers saturate, and the batch hands the
-    # steps that may switch to the single plant's integrator.
-    plants[-1] = _robot(base, model, mass=2.6, supply=6.0, motor_friction=0.003)
-    return controllers, plants
 
 
 @pytest.fixture(scope='module', params=['seed', 'rigid_body'])
 def pinned(request):
     """Return the plants, the batch run with traces and the single runs of one model."""
-    controllers, plants = _variants(request.param)
-    record = run_batch(controllers, SCENARIO, plant_params=plants, traces=True)
-    singles = [run_lockstep(c, SCENARIO, plant_params=p) for c, p in zip(controllers, plants)]
+    controllers, plants = variants(request.param)
+    record, singles = run_both(controllers, plants)
     return plants, record, singles
 
 
 def test_every_recorded_signal_is_the_single_plants(pinned):
     """Each trace, the saturation flags and the energy books agree within 1e-9 relative."""
     _, record, singles = pinned
+    assert_pinned(record, singles, SIGNALS, RELATIVE)
     for index, single in enumerate(singles):
-        for name in SIGNALS:
-            expected = getattr(single, name)
-            assert_allclose(record.traces[name][:, index], expected, rtol=0.0,
-                            atol=RELATIVE * np.max(np.abs(expected)),
-                            err_msg=f'robot {index}, {name}')
-        assert_array_equal(record.traces['saturated'][:, index], single.saturated)
         assert_allclose(record.traces['null_space_speed'][:, index], single.null_space_speed,
                         rtol=0.0, atol=RELATIVE * np.max(np.abs(single.wheel_speeds)))
-        assert_allclose(record.electrical_energy[index], single.electrical_energy,
-                        rtol=RELATIVE)
-        assert_allclose(record.copper_loss[index], single.copper_loss, rtol=RELATIVE)
+        # No slip: zero slip figures, the true pose is the odometry's.
+        assert np.all(record.peak_slip[index] == 0.0) and record.sliding_time[index] == 0.0
+        assert_array_equal(record.final_true_pose[index], record.final_pose[index])
     # The voltage limit's possible switches went to the single integrator.
     assert record.located_steps > 0
     assert record.saturated_fraction[-1] > 0.1
@@ -111,9 +63,9 @@ def test_dry_friction_and_the_velocity_product_change_the_motion():
     The supply pays for the dry friction's work, about ``T_c ∫ Σ |omega_i| dt`` (tanh is the
     sign beyond a few ``coulomb_speed``), and a little copper loss on top.
     """
-    base = load_config(CONFIG, {'controller.traction_limit': False})[1]
+    base = base_params()
     # One batch of both models, with and without friction (any parameter per robot).
-    robots = [_robot(base, model, driver='ideal_current', motor_friction=friction)
+    robots = [robot(base, model, driver='ideal_current', motor_friction=friction)
               for model in ('seed', 'rigid_body') for friction in (0.0, 0.004)]
     record = run_batch(robots, SCENARIO, traces=True)
     motor = base.motor
@@ -128,7 +80,7 @@ def test_dry_friction_and_the_velocity_product_change_the_motion():
 @pytest.mark.parametrize('model', ['seed', 'rigid_body'])
 def test_the_remainder_is_the_plants_effects(model):
     """N(omega) = H_j⁻¹ Σ F_e of the single plant's nonlinear effects, for random speeds."""
-    _, plants = _variants(model)
+    _, plants = variants(model)
     plant = BatchPlant(plants)
     speeds = np.random.default_rng(3).normal(0.0, 50.0, (len(plants), 4))
     remainder = plant.general.remainder(speeds)

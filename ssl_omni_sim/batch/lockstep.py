@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import Dict, Optional, Sequence
 
 import numpy as np
+from ssl_omni_control.control.controller import SLIP_FLAG_FACTOR
 from ssl_omni_control.model.schema import OmniParams
 from ssl_omni_sim.batch.controller import BatchController
 from ssl_omni_sim.batch.plant import BatchError, BatchPlant
@@ -24,7 +25,11 @@ from ssl_omni_sim.batch.plant import BatchError, BatchPlant
 DEFAULT_COMMAND_RATE_HZ = 100.0
 #: The traces :func:`run_batch` keeps with ``traces=True``, each (steps, N, ...).
 TRACE_NAMES = ('command', 'reference', 'twist', 'pose', 'currents', 'applied_currents',
-               'wheel_speeds', 'saturated', 'null_space_speed')
+               'wheel_speeds', 'saturated', 'null_space_speed', 'slip_speeds', 'true_twist',
+               'true_pose', 'normal_loads')
+#: A wheel slides when |s_i| exceeds this many floor.slip_velocity (as the tracking
+#: report's ``SLIDING_FACTOR`` and the controller's slip flag).
+SLIDING_FACTOR = SLIP_FLAG_FACTOR
 
 
 @dataclass(frozen=True)
@@ -53,9 +58,22 @@ class BatchRecord:
     located_steps : int
         Plant robot-steps with a possible driver mode switch, integrated by the single
         plant's exact integrator.
+    peak_slip, rms_slip : ndarray, shape (N, n)
+        Peak and RMS of each wheel's |s_i| [m/s] at the control steps (zero on the no-slip
+        models; as ``analyse``).
+    sliding_time : ndarray, shape (N,)
+        Time any wheel's |s_i| exceeded :data:`SLIDING_FACTOR` floor.slip_velocity [s].
+    odom_drift, peak_odom_drift : ndarray, shape (N,)
+        Wheel odometry against the true position at the end and its peak [m].
+    odom_heading_drift : ndarray, shape (N,)
+        |odometry heading - true heading| at the end [rad], wrapped.
+    final_true_pose : ndarray, shape (N, 3)
+        The true pose in odom at the end (``final_pose`` is the wheel odometry's).
+    lifted_steps : ndarray of int, shape (N,)
+        Control steps that ended with a wheel off the floor (``traction``).
     traces : dict of ndarray, optional
-        With ``traces=True``: the :data:`TRACE_NAMES` arrays, shape (steps, N, ...), and
-        ``time`` (steps,).
+        With ``traces=True``: the :data:`TRACE_NAMES` arrays, shape (steps, N, ...)
+        (``normal_loads`` only for ``traction``), and ``time`` (steps,).
 
     """
 
@@ -77,6 +95,14 @@ class BatchRecord:
     faults: np.ndarray
     rejected_feedback: np.ndarray
     located_steps: int
+    peak_slip: np.ndarray
+    rms_slip: np.ndarray
+    sliding_time: np.ndarray
+    odom_drift: np.ndarray
+    peak_odom_drift: np.ndarray
+    odom_heading_drift: np.ndarray
+    final_true_pose: np.ndarray
+    lifted_steps: np.ndarray
     traces: Optional[Dict[str, np.ndarray]] = None
 
 
@@ -132,6 +158,10 @@ def run_batch(params: Sequence[OmniParams], scenario, *,
     current_squares, current_peak = np.zeros((count, n)), np.zeros((count, n))
     null_squares, null_peak = np.zeros(count), np.zeros(count)
     saturated_steps = np.zeros(count)
+    slip_squares, slip_peak = np.zeros((count, n)), np.zeros((count, n))
+    sliding_steps, drift_peak = np.zeros(count), np.zeros(count)
+    lifted_steps = np.zeros(count, int)
+    sliding_speed = SLIDING_FACTOR * np.array([p.floor.slip_velocity for p in plant_params])
     kept = ({name: [] for name in TRACE_NAMES} if traces else None)
     command = (0.0, 0.0, 0.0)
     located = plant.located_steps
@@ -159,17 +189,31 @@ def run_batch(params: Sequence[OmniParams], scenario, *,
         null_squares += null * null
         np.maximum(null_peak, null, out=null_peak)
         saturated_steps += saturated
+        slip = np.abs(sample.slip_speeds)
+        slip_squares += slip * slip
+        np.maximum(slip_peak, slip, out=slip_peak)
+        sliding_steps += (slip > sliding_speed[:, None]).any(axis=1)
+        lifted_steps += sample.lifted_wheels > 0
+        drift = sample.pose[:, :2] - sample.true_pose[:, :2]
+        np.maximum(drift_peak, np.hypot(drift[:, 0], drift[:, 1]), out=drift_peak)
         if kept is not None:
             for name, value in (('command', np.broadcast_to(command, (count, 3))),
                                 ('reference', output.reference), ('twist', sample.body_twist),
                                 ('pose', sample.pose), ('currents', output.currents),
                                 ('applied_currents', applied),
                                 ('wheel_speeds', sample.wheel_speeds),
-                                ('saturated', saturated), ('null_space_speed', null)):
-                kept[name].append(np.array(value))
+                                ('saturated', saturated), ('null_space_speed', null),
+                                ('slip_speeds', sample.slip_speeds),
+                                ('true_twist', sample.true_twist),
+                                ('true_pose', sample.true_pose),
+                                ('normal_loads', sample.normal_loads)):
+                if value is not None:
+                    kept[name].append(np.array(value))
     steps_done = max(steps, 1)
+    final_drift = sample.pose[:, :2] - sample.true_pose[:, :2]
+    heading_drift = sample.pose[:, 2] - sample.true_pose[:, 2]
     if kept is not None:
-        kept = {name: np.array(values) for name, values in kept.items()}
+        kept = {name: np.array(values) for name, values in kept.items() if values}
         kept['time'] = np.arange(steps) * period
     return BatchRecord(
         scenario=scenario.name, modes=tuple(controller.modes), period=period, steps=steps,
@@ -180,4 +224,9 @@ def run_batch(params: Sequence[OmniParams], scenario, *,
         copper_loss=sample.copper_loss.copy(), electrical_energy=sample.electrical_energy.copy(),
         final_pose=sample.pose.copy(), final_twist=sample.body_twist.copy(),
         faults=controller.faults.copy(), rejected_feedback=controller.rejected_feedback.copy(),
-        located_steps=plant.located_steps - located, traces=kept)
+        located_steps=plant.located_steps - located,
+        peak_slip=slip_peak, rms_slip=np.sqrt(slip_squares / steps_done),
+        sliding_time=sliding_steps * period, odom_drift=np.hypot(*final_drift.T),
+        peak_odom_drift=drift_peak, odom_heading_drift=np.abs(np.remainder(
+            heading_drift + np.pi, 2.0 * np.pi) - np.pi),
+        final_true_pose=sample.true_pose.copy(), lifted_steps=lifted_steps, traces=kept)

@@ -1,5 +1,5 @@
 """
-The wheel-state plants of N robots at once: eq. (21) behind the motor driver (numpy).
+Every plant model of N robots at once: ``seed``, ``rigid_body`` and ``traction`` (numpy).
 
 Robot ``i`` of the batch is :class:`~ssl_omni_sim.plant.omni_plant.OmniPlant` of
 ``params[i]``, any robot, motor or wheel value per robot, a common wheel count n and plant
@@ -8,6 +8,8 @@ rate. Per step, for the whole batch, one array operation per term:
 ======================= ============================================== =================
 state                   wheel speeds omega_w (N, n), angles theta       rad/s, rad
                         (N, n), pose [x, y, psi] (N, 3), energy books   m, m, rad; J
+                        (``traction``: the body twist (N, 3) and the    m/s, rad/s
+                        true pose (N, 3) too)
 input                   current command (N, n), clamped to              A
                         ±motor.max_current, zero after
                         ``plant.command_timeout`` (the watchdog)
@@ -34,11 +36,16 @@ batch with the same scheme vectorised, :class:`~ssl_omni_sim.batch.general.Batch
 integrator). A batch with any such robot steps every robot that way (a ``seed`` robot
 without dry friction then has a zero remainder: its step is the exact ZOH again).
 
-Not in the batch yet (refused with the reason): ``traction``.
+``traction`` (wheels and body coupled by the floor's contact forces, the normal loads
+solved with the accelerations, roller friction, lift-off, dry friction) is the single
+plant's ROS2 step on its fused law, vectorised with each robot's own adaptive sub-steps:
+:class:`~ssl_omni_sim.batch.traction.BatchTraction`. Its sample carries the slip speeds,
+normal loads, lifted wheels and the true twist and pose. A batch is of ``traction`` robots
+only or of none (:class:`BatchError` otherwise): one integrator per batch.
 """
 
 import math
-from typing import Dict, List, NamedTuple, Sequence
+from typing import Dict, List, NamedTuple, Optional, Sequence
 
 import numpy as np
 from scipy.linalg import expm
@@ -47,10 +54,11 @@ from ssl_omni_control.model import se2
 from ssl_omni_control.model.dynamics import coulomb_torque, OmniModel
 from ssl_omni_control.model.schema import OmniParams
 from ssl_omni_sim.batch.general import BatchGeneral
+from ssl_omni_sim.batch.traction import BatchTraction
 from ssl_omni_sim.plant.effects import plant_effects
 from ssl_omni_sim.plant.integrators.exact import exact_applies, ExactIntegrator
 from ssl_omni_sim.plant.integrators.general import GeneralIntegrator
-from ssl_omni_sim.plant.omni_plant import DEFAULT_MAX_SUBSTEP
+from ssl_omni_sim.plant.omni_plant import DEFAULT_MAX_SUBSTEP, DEFAULT_TOLERANCE
 from ssl_omni_sim.plant.system import EffectSum
 
 #: Steps of encoder noise drawn at a time from each robot's generator (the stream is the
@@ -84,6 +92,17 @@ class BatchSample(NamedTuple):
         ``|P omega_w|`` [rad/s] (MODEL_NOTES P2).
     electrical_energy, copper_loss : ndarray, shape (N,)
         Energy since the reset [J].
+    slip_speeds : ndarray, shape (N, n)
+        ``s = r omega_w - M v_r`` [m/s] with v_r the body's own twist (``traction``); zero
+        on the no-slip models.
+    true_twist, true_pose : ndarray, shape (N, 3)
+        The body's own twist (base_link) and pose (odom): ``traction``'s body states and
+        their integral; ``body_twist`` and ``pose`` themselves without slip.
+    normal_loads : ndarray, shape (N, n), or None
+        Normal loads [N], clamped at zero, solved with the contact forces (``traction``);
+        None on the no-slip models (not batched).
+    lifted_wheels : ndarray of int, shape (N,)
+        Wheels whose load was clamped at zero (zero on the no-slip models).
 
     """
 
@@ -96,6 +115,11 @@ class BatchSample(NamedTuple):
     null_space_speed: np.ndarray
     electrical_energy: np.ndarray
     copper_loss: np.ndarray
+    slip_speeds: np.ndarray
+    true_twist: np.ndarray
+    true_pose: np.ndarray
+    normal_loads: Optional[np.ndarray]
+    lifted_wheels: np.ndarray
 
 
 def wheel_state_space(models: Sequence[OmniModel]):
@@ -199,10 +223,11 @@ def common_value(params: Sequence[OmniParams], value_of, what: str):
 def _check(params: Sequence[OmniParams]) -> None:
     common_value(params, lambda p: p.robot.wheel_count, 'wheel count')
     common_value(params, lambda p: p.plant.rate_hz, 'plant.rate_hz')
-    for index, p in enumerate(params):
-        if p.plant.model not in ('seed', 'rigid_body'):
-            raise BatchError(f'robot {index}: plant.model {p.plant.model!r} is not batched '
-                             "yet (only 'seed' and 'rigid_body')")
+    traction = [p.plant.model == 'traction' for p in params]
+    if any(traction) and not all(traction):
+        raise BatchError(f'robot {traction.index(not traction[0])}: a batch is of traction '
+                         'robots only or of none (the wheel-state models seed and rigid_body '
+                         'share one integrator, traction has its own)')
 
 
 def _exact(params: OmniParams) -> bool:
@@ -279,7 +304,12 @@ class BatchPlant:
         #: The general integrator of the batch, None where every robot is exact (``seed``
         #: without dry friction).
         self.general = None
-        if not all(_exact(p) for p in params):
+        #: The Rosenbrock integrator of a batch of ``traction`` robots, else None.
+        self.traction = None
+        if params[0].plant.model == 'traction':
+            self.traction = BatchTraction(models, period, DEFAULT_MAX_SUBSTEP,
+                                          DEFAULT_TOLERANCE)
+        elif not all(_exact(p) for p in params):
             inverse = np.stack([np.linalg.inv(model.H_j) for model in models])
             self.general = BatchGeneral(models, state, inputs, inverse, period,
                                         DEFAULT_MAX_SUBSTEP, batched_augmented_zoh)
@@ -305,11 +335,29 @@ class BatchPlant:
         # The single plant draws once when built (its own reset) and once per reset: the
         # stream of a fresh OmniPlant reset once, as run_lockstep sees it.
         self._measure(self._speeds)
-        zeros = np.zeros((count, n))
-        return BatchSample(self._speeds, self._measure(self._speeds), zeros,
-                           np.zeros(count, bool),
-                           self._twist, self._pose, np.zeros(count), self._electrical,
-                           self._copper)
+        self._no_slip = np.zeros((count, n))
+        self._no_lift = np.zeros(count, int)
+        if self.traction is not None:
+            self._velocity = np.zeros((count, n + 3))
+            self._true_pose, self._true_twist = np.zeros((count, 3)), np.zeros((count, 3))
+            self.traction.reset()
+        return self._sample(self._speeds, np.zeros((count, n)), np.zeros(count, bool),
+                            self._twist, self._pose, np.zeros(count))
+
+    def _sample(self, speeds: np.ndarray, applied: np.ndarray, limited: np.ndarray,
+                twist: np.ndarray, pose: np.ndarray, null: np.ndarray) -> BatchSample:
+        """Return the sample of the state just taken (the floor's for ``traction``)."""
+        if self.traction is None:
+            return BatchSample(speeds, self._measure(speeds), applied, limited, twist, pose,
+                               null, self._electrical, self._copper, self._no_slip, twist,
+                               pose, None, self._no_lift)
+        n = self.wheel_count
+        floor = self.traction.contact(self._velocity, slice(None))
+        slip = floor.scaled[:, :n] * self.traction.slip_velocity[:, None]
+        return BatchSample(speeds, self._measure(speeds), applied, limited, twist, pose, null,
+                           self._electrical, self._copper, slip, self._true_twist,
+                           self._true_pose, floor.loads[:, :n],
+                           np.count_nonzero(floor.lifted[:, :n], axis=1))
 
     def command(self, currents: np.ndarray) -> None:
         """
@@ -360,6 +408,8 @@ class BatchPlant:
         period = self.period
         tripped = self._since_command >= self._timeout_steps
         command = np.where(tripped[:, None], 0.0, self._command)
+        if self.traction is not None:
+            return self._traction_step(command)
         if self.general is not None:
             return self._general_step(command)
         speeds = self._speeds
@@ -385,9 +435,8 @@ class BatchPlant:
         null = result[:, rows['null']]
         if located.any():
             null = np.einsum('nij,nj->ni', self._projector, new_speeds)
-        return BatchSample(new_speeds, self._measure(new_speeds), applied, limited, new_twist,
-                           pose, np.sqrt(np.einsum('ni,ni->n', null, null)), self._electrical,
-                           self._copper)
+        return self._sample(new_speeds, applied, limited, new_twist, pose,
+                            np.sqrt(np.einsum('ni,ni->n', null, null)))
 
     def _general_step(self, command: np.ndarray) -> BatchSample:
         """Advance every robot on the general integrator (see the module)."""
@@ -405,9 +454,34 @@ class BatchPlant:
         applied, limited = self._settle(command, result.located, speeds, travel, pose, twist,
                                         copper, electrical)
         null = np.einsum('nij,nj->ni', self._projector, speeds)
-        return BatchSample(speeds, self._measure(speeds), applied, limited, twist, pose,
-                           np.sqrt(np.einsum('ni,ni->n', null, null)), self._electrical,
-                           self._copper)
+        return self._sample(speeds, applied, limited, twist, pose,
+                            np.sqrt(np.einsum('ni,ni->n', null, null)))
+
+    def _traction_step(self, command: np.ndarray) -> BatchSample:
+        """Advance every robot on the batched Rosenbrock integrator (``traction``)."""
+        n, period = self.wheel_count, self.period
+        result = self.traction.step(self._velocity, command)
+        velocity, travel = result.velocity, result.travel
+        speeds, body = velocity[:, :n], velocity[:, n:]
+        # One SE(2) arc per plant step for each pose, as the single plant's: the wheel
+        # odometry of the angles, the true pose of the body twist.
+        twist = np.einsum('nij,nj->ni', self._twist_map, speeds)
+        angle = travel[:, :n]
+        self._pose = advance_poses(self._pose, np.einsum('nij,nj->ni', self._twist_map, angle),
+                                   self._twist, twist, period)
+        self._true_pose = advance_poses(self._true_pose, travel[:, n:], self._true_twist, body,
+                                        period)
+        self._twist, self._true_twist = twist, body
+        self._velocity = velocity
+        self._speeds = speeds
+        self._angles += angle
+        self._electrical += result.integrals[:, 0]
+        self._copper += result.integrals[:, 1]
+        self._since_command += 1.0
+        self.fast_steps += self.count
+        null = np.einsum('nij,nj->ni', self._projector, speeds)
+        return self._sample(speeds, result.current_integral / period, result.limited.any(axis=1),
+                            twist, self._pose, np.sqrt(np.einsum('ni,ni->n', null, null)))
 
     def _settle(self, command: np.ndarray, located: np.ndarray, speeds: np.ndarray,
                 travel: np.ndarray, pose: np.ndarray, twist: np.ndarray, copper: np.ndarray,
