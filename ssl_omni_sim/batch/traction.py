@@ -166,6 +166,11 @@ class BatchTraction:
         self._jacobian_code = np.zeros((count, self.wheel_count), int)
         self._jacobian_at = np.zeros((count, 3 * self.wheel_count))
         self._jacobian_age = np.zeros(count, int)
+        # (I - gamma h J)⁻¹ of each robot's kept Jacobian at the sub-step ``_factored_at``
+        # (the single integrator keeps its LU factors the same way).
+        self._inverse = np.zeros((count, size, size))
+        self._factored = np.zeros(count, bool)
+        self._factored_at = np.zeros(count)
 
     # -- the law ---------------------------------------------------------------------------
 
@@ -255,7 +260,7 @@ class BatchTraction:
         fresh = np.flatnonzero(~reuse)
         if not fresh.size:
             return
-        chosen = np.asarray(robots)[fresh]
+        chosen = np.arange(self.count)[robots][fresh]
         matrix = self._jacobian_of(z[fresh], chosen, slope[fresh], floor, fresh,
                                    evaluation.watched[fresh])
         self._jacobian[chosen] = matrix
@@ -263,6 +268,7 @@ class BatchTraction:
         self._jacobian_code[chosen] = evaluation.code[fresh]
         self._jacobian_at[chosen] = evaluation.watched[fresh]
         self._jacobian_age[chosen] = 1
+        self._factored[chosen] = False
 
     def _jacobian_of(self, z, robots, slope, floor: Contact, rows, watched) -> np.ndarray:
         """Return dz'/dz (k, v, v) of the robots ``robots`` (TractionRates._jacobian)."""
@@ -330,25 +336,25 @@ class BatchTraction:
         retry = np.zeros(count, bool)
         active = everyone
         while active.size:
-            remaining = period - elapsed[active]
-            proposal = wanted[active]
+            # Every robot at once where all are still stepping: views, not copies.
+            chosen = slice(None) if active.size == count else active
+            remaining = period - elapsed[chosen]
+            proposal = wanted[chosen]
             fresh = np.where(proposal >= remaining * (1.0 - 1e-9), remaining,
                              np.where(2.0 * proposal > remaining, 0.5 * remaining, proposal))
-            h = np.where(retry[active], length[active], fresh)
-            jacobian = self._jacobian[active]
-            matrix = self._identity - (GAMMA * h)[:, None, None] * jacobian
-            inverse = np.linalg.inv(matrix)
-            state, command_now = z[active], command[active]
-            k1 = _apply(inverse, rate[active])
+            h = np.where(retry[chosen], length[chosen], fresh)
+            inverse = self._factor(active, h)
+            state, command_now = z[chosen], command[chosen]
+            k1 = _apply(inverse, rate[chosen])
             predicted = state + h[:, None] * k1
-            stage = self.evaluate(predicted, command_now, active)
+            stage = self.evaluate(predicted, command_now, chosen)
             k2 = _apply(inverse, stage.rate - (k1 + k1))
             difference = (0.5 * h)[:, None] * (k1 + k2)
             end = predicted + difference
-            scaled = _apply(inverse, difference) * self._weights[active]
+            scaled = _apply(inverse, difference) * self._weights[chosen]
             error = np.sqrt(np.einsum('ki,ki->k', scaled, scaled))
             shortest = h <= self.min_substep * (1.0 + 1e-9)
-            self._refuse(stage.tipping & shortest, active)
+            self._refuse(stage.tipping & shortest, chosen)
             error = np.where(stage.tipping, np.inf, error)
             with np.errstate(divide='ignore'):
                 factor = np.where(error == 0.0, GROWTH_LIMIT, np.minimum(
@@ -376,8 +382,9 @@ class BatchTraction:
             restart = np.concatenate((going, again))
             if restart.size:
                 restart.sort()
-                start = self.evaluate(z[restart], command[restart], restart, True)
-                self._refuse(start.tipping, restart)
+                chosen = slice(None) if restart.size == count else restart
+                start = self.evaluate(z[chosen], command[chosen], chosen, True)
+                self._refuse(start.tipping, chosen)
                 rate[restart] = start.rate
                 start_quadrature[restart] = start.quadrature
                 start_saturated[restart] = start.saturated
@@ -385,10 +392,26 @@ class BatchTraction:
         self.substep = wanted
         return TractionStep(z, travel, quadrature[:, :3], quadrature[:, 3:], limited)
 
+    def _factor(self, robots: np.ndarray, length: np.ndarray) -> np.ndarray:
+        """
+        Return ``(I - gamma h J)⁻¹`` (k, v, v) of the robots ``robots`` at sub-steps ``length``.
+
+        Inverted anew only where the kept Jacobian or the sub-step changed.
+        """
+        stale = ~self._factored[robots] | (self._factored_at[robots] != length)
+        if stale.any():
+            update = robots[stale]
+            matrix = (self._identity
+                      - (GAMMA * length[stale])[:, None, None] * self._jacobian[update])
+            self._inverse[update] = np.linalg.inv(matrix)
+            self._factored[update] = True
+            self._factored_at[update] = length[stale]
+        return self._inverse[robots]
+
     def _refuse(self, tipping: np.ndarray, robots) -> None:
         """Raise ContactError for the first robot of ``robots`` whose contact tips it over."""
         if tipping.any():
-            index = int(np.asarray(robots)[np.flatnonzero(tipping)[0]])
+            index = int(np.arange(self.count)[robots][np.flatnonzero(tipping)[0]])
             raise ContactError(f'robot {index}: the floor forces would tip the robot over: '
                                f'floor.mu {self._mu[index]:g} times floor.cm_height is too '
                                'large for this layout')
