@@ -20,7 +20,7 @@ from numpy.testing import assert_allclose
 import pytest
 
 from ssl_omni_sim.batch.lockstep import run_batch
-from ssl_omni_sim.batch.plant import BatchError, BatchPlant
+from ssl_omni_sim.batch.plant import BatchPlant
 from ssl_omni_sim.plant.effects import ContactError
 from ssl_omni_sim.plant.omni_plant import OmniPlant
 from ssl_omni_sim.studies.lockstep import run_lockstep
@@ -117,13 +117,38 @@ def test_the_plant_samples_are_the_single_plants_step_by_step():
     assert lifted > 0
 
 
-def test_tipping_and_mixed_models_are_refused():
-    """A floor that would tip the robot raises as the single plant does; one integrator."""
+def test_a_tipping_floor_is_refused():
+    """A floor that would tip the robot raises as the single plant does, naming the robot."""
     tipping = _floors()[2]
     tipping = tipping.replace(floor=replace(tipping.floor, cm_height=0.1, mu=1.0))
     with pytest.raises(ContactError, match='tip the robot over'):
         run_lockstep(tipping, SCENARIO)
     with pytest.raises(ContactError, match='robot 1: the floor forces would tip'):
         run_batch([_floors()[0], tipping], SCENARIO)
-    with pytest.raises(BatchError, match='robot 1: a batch is of traction robots only'):
-        BatchPlant([_floors()[0], robot(base_params(), 'seed')])
+
+
+def test_a_mixed_batch_is_its_two_batches(pinned):
+    """
+    A traction robot beside seed and rigid_body ones has its own batch's traces.
+
+    Within 1e-12 of each signal's scale, not bit for bit: a vectorised operation over
+    another number of robots may sum in another order.
+    """
+    plants, record, _ = pinned
+    traction_designs = variants('traction')[0]
+    designs, others = variants('rigid_body')
+    seed = robot(base_params(), 'seed')
+    mixed = [plants[0], others[1], plants[5], seed]
+    both = run_batch([traction_designs[0], designs[1], plants[5], seed], SCENARIO,
+                     plant_params=mixed, traces=True)
+    wheel_state = run_batch([designs[1], seed], SCENARIO, plant_params=mixed[1::2],
+                            traces=True)
+    for name in ('twist', 'pose', 'applied_currents', 'slip_speeds', 'true_pose',
+                 'wheel_speeds'):
+        for columns, expected in (([0, 2], record.traces[name][:, [0, 5]]),
+                                  ([1, 3], wheel_state.traces[name])):
+            assert_allclose(both.traces[name][:, columns], expected, rtol=0.0,
+                            atol=1e-12 * (1.0 + np.max(np.abs(expected))), err_msg=name)
+    loads = both.traces['normal_loads']
+    assert np.all(np.isnan(loads[:, [1, 3]])) and np.all(loads[:, [0, 2]] >= 0.0)
+    assert both.located_steps == wheel_state.located_steps

@@ -40,8 +40,8 @@ without dry friction then has a zero remainder: its step is the exact ZOH again)
 solved with the accelerations, roller friction, lift-off, dry friction) is the single
 plant's ROS2 step on its fused law, vectorised with each robot's own adaptive sub-steps:
 :class:`~ssl_omni_sim.batch.traction.BatchTraction`. Its sample carries the slip speeds,
-normal loads, lifted wheels and the true twist and pose. A batch is of ``traction`` robots
-only or of none (:class:`BatchError` otherwise): one integrator per batch.
+normal loads, lifted wheels and the true twist and pose. A batch that mixes ``traction``
+robots with others steps them as two batches, one per integrator, and merges the samples.
 """
 
 import math
@@ -100,7 +100,7 @@ class BatchSample(NamedTuple):
         their integral; ``body_twist`` and ``pose`` themselves without slip.
     normal_loads : ndarray, shape (N, n), or None
         Normal loads [N], clamped at zero, solved with the contact forces (``traction``);
-        None on the no-slip models (not batched).
+        None on a batch of no-slip models (not batched), NaN for those in a mixed batch.
     lifted_wheels : ndarray of int, shape (N,)
         Wheels whose load was clamped at zero (zero on the no-slip models).
 
@@ -223,11 +223,6 @@ def common_value(params: Sequence[OmniParams], value_of, what: str):
 def _check(params: Sequence[OmniParams]) -> None:
     common_value(params, lambda p: p.robot.wheel_count, 'wheel count')
     common_value(params, lambda p: p.plant.rate_hz, 'plant.rate_hz')
-    traction = [p.plant.model == 'traction' for p in params]
-    if any(traction) and not all(traction):
-        raise BatchError(f'robot {traction.index(not traction[0])}: a batch is of traction '
-                         'robots only or of none (the wheel-state models seed and rigid_body '
-                         'share one integrator, traction has its own)')
 
 
 def _exact(params: OmniParams) -> bool:
@@ -247,8 +242,12 @@ class BatchPlant:
     Raises
     ------
     BatchError
-        For an empty batch, mixed wheel counts or plant rates, or a plant model not batched
-        yet (``traction``).
+        For an empty batch, or mixed wheel counts or plant rates.
+
+    Notes
+    -----
+    A batch that mixes ``traction`` robots with others is two batches, one per integrator,
+    stepped together; their samples are merged in the robots' order.
 
     """
 
@@ -257,6 +256,22 @@ class BatchPlant:
         params = list(params)
         _check(params)
         self.params = params
+        self.count = len(params)
+        self._groups: List = []
+        traction = np.array([p.plant.model == 'traction' for p in params])
+        if traction.any() and not traction.all():
+            self._groups = [(indices, BatchPlant([params[i] for i in indices.tolist()]))
+                            for indices in (np.flatnonzero(~traction),
+                                            np.flatnonzero(traction))]
+            self.wheel_count = self._groups[0][1].wheel_count
+            self.period = self._groups[0][1].period
+            self.general = self.traction = None
+            self.models = [None] * self.count
+            for indices, group in self._groups:
+                for index, model in zip(indices.tolist(), group.models):
+                    self.models[index] = model
+            self.fast_steps = self.located_steps = 0
+            return
         cache: Dict[OmniParams, OmniModel] = {}
         models = []
         for robot in params:
@@ -265,7 +280,6 @@ class BatchPlant:
                 model = cache[robot] = OmniModel(robot)
             models.append(model)
         self.models = models
-        self.count = len(params)
         self.wheel_count = n = models[0].wheel_count
         self.period = period = 1.0 / params[0].plant.rate_hz
         state, inputs = wheel_state_space(models)
@@ -320,6 +334,8 @@ class BatchPlant:
 
     def reset(self) -> BatchSample:
         """Bring every robot to rest at the origin, energy books empty, no command."""
+        if self._groups:
+            return self._merge([group.reset() for _, group in self._groups])
         n, count = self.wheel_count, self.count
         self._speeds = np.zeros((count, n))
         self._angles = np.zeros((count, n))
@@ -343,6 +359,20 @@ class BatchPlant:
             self.traction.reset()
         return self._sample(self._speeds, np.zeros((count, n)), np.zeros(count, bool),
                             self._twist, self._pose, np.zeros(count))
+
+    def _merge(self, samples: Sequence[BatchSample]) -> BatchSample:
+        """Return the groups' samples as one, in the robots' order (loads NaN if none)."""
+        fields = []
+        for name in BatchSample._fields:
+            parts = [getattr(sample, name) for sample in samples]
+            template = next(part for part in parts if part is not None)
+            merged = np.full((self.count,) + template.shape[1:],
+                             np.nan if template.dtype.kind == 'f' else 0, template.dtype)
+            for (indices, _), part in zip(self._groups, parts):
+                if part is not None:
+                    merged[indices] = part
+            fields.append(merged)
+        return BatchSample(*fields)
 
     def _sample(self, speeds: np.ndarray, applied: np.ndarray, limited: np.ndarray,
                 twist: np.ndarray, pose: np.ndarray, null: np.ndarray) -> BatchSample:
@@ -370,11 +400,15 @@ class BatchPlant:
 
         """
         currents = np.asarray(currents, dtype=float)
-        if currents.shape != self._command.shape:
-            raise ValueError(f'currents must have shape {self._command.shape}, got '
-                             f'{currents.shape}')
+        shape = (self.count, self.wheel_count)
+        if currents.shape != shape:
+            raise ValueError(f'currents must have shape {shape}, got {currents.shape}')
         if not np.isfinite(currents).all():
             raise ValueError('currents must be finite')
+        if self._groups:
+            for indices, group in self._groups:
+                group.command(currents[indices])
+            return
         limit = self._max_current[:, None]
         np.clip(currents, -limit, limit, out=self._command)
         self._since_command[:] = 0.0
@@ -405,6 +439,11 @@ class BatchPlant:
 
     def step(self) -> BatchSample:
         """Advance every robot one step of ``1 / plant.rate_hz``; return the batch sample."""
+        if self._groups:
+            samples = [group.step() for _, group in self._groups]
+            self.fast_steps = sum(group.fast_steps for _, group in self._groups)
+            self.located_steps = sum(group.located_steps for _, group in self._groups)
+            return self._merge(samples)
         period = self.period
         tripped = self._since_command >= self._timeout_steps
         command = np.where(tripped[:, None], 0.0, self._command)
