@@ -1,13 +1,15 @@
 """
 Speed and memory of the batched core against the single-robot lockstep, in the same run.
 
-Robot-steps per second (1 kHz, ``seed`` plant, LQR designed for the nominal robot, plants
-with their mass drawn at ±10 %) for N = 1, 100 and 10 000 robots, and the single-robot
-:func:`~ssl_omni_sim.studies.lockstep.run_lockstep` on the same scenario as the baseline;
-the set-up (designs and ZOHs) apart from the stepping; the peak resident memory of the
-10 000-robot run. Each case runs in a fresh child process with one BLAS thread (the
-batch's matrices are small; more threads only fight for the two cores), so its peak memory
-is its own.
+Robot-steps per second (1 kHz, LQR designed for the nominal robot, plants with their mass
+drawn at ±10 %) of each plant model: ``seed`` for N = 1, 100 and 10 000 robots,
+``rigid_body`` and ``traction`` for N = 100 and 10 000, and the single-robot
+:func:`~ssl_omni_sim.studies.lockstep.run_lockstep` of the same plant on the same scenario
+as each one's baseline; the set-up (designs, ZOHs, the contact's constants) apart from the
+stepping; the peak resident memory of the 10 000-robot runs. ``traction`` runs a shorter
+scenario (:data:`DURATIONS`): its ROS2 sub-steps make it the slowest. Each case runs in a
+fresh child process with one BLAS thread (the batch's matrices are small; more threads only
+fight for the two cores), so its peak memory is its own.
 """
 
 import json
@@ -20,9 +22,10 @@ from typing import List
 
 from bench.common import Figure, REPORT_CONFIG, ROOT
 
-#: Simulated seconds of the runs (full and ``--quick``).
-DURATION, QUICK_DURATION = 2.0, 0.2
-SIZES = (1, 100, 10000)
+#: Simulated seconds of each model's runs (full, ``--quick``).
+DURATIONS = {'seed': (2.0, 0.2), 'rigid_body': (2.0, 0.2), 'traction': (0.5, 0.05)}
+#: The batch sizes of each model.
+SIZES = {'seed': (1, 100, 10000), 'rigid_body': (100, 10000), 'traction': (100, 10000)}
 
 
 def _scenario(duration: float):
@@ -33,8 +36,8 @@ def _scenario(duration: float):
                     duration)
 
 
-def child(size: int, duration: float) -> dict:
-    """Run one case in this process; return its figures (see the module)."""
+def child(size: int, duration: float, model: str = 'seed') -> dict:
+    """Run one case of plant ``model`` in this process; return its figures (see the module)."""
     from dataclasses import replace
 
     import numpy as np
@@ -43,7 +46,8 @@ def child(size: int, duration: float) -> dict:
     from ssl_omni_sim.batch.plant import BatchPlant
     from ssl_omni_sim.studies.config import load_config
     from ssl_omni_sim.studies.lockstep import run_lockstep
-    base = load_config(REPORT_CONFIG, {'controller.traction_limit': False})[1]
+    base = load_config(REPORT_CONFIG, {'controller.traction_limit': False,
+                                       'plant.model': model})[1]
     scenario = _scenario(duration)
     if size == 0:   # the single-robot baseline, set up apart as the batch is
         from ssl_omni_control.control.controller import OmniController
@@ -69,38 +73,42 @@ def child(size: int, duration: float) -> dict:
             'peak_MB': peak}
 
 
-def _in_child(size: int, duration: float) -> dict:
+def _in_child(size: int, duration: float, model: str) -> dict:
     environment = dict(os.environ, OPENBLAS_NUM_THREADS='1', OMP_NUM_THREADS='1',
                        MKL_NUM_THREADS='1')
     output = subprocess.run([sys.executable, '-m', 'bench.bench_batch', str(size),
-                             str(duration)], cwd=ROOT, env=environment, check=True,
+                             str(duration), model], cwd=ROOT, env=environment, check=True,
                             capture_output=True, text=True).stdout
     return json.loads(output.splitlines()[-1])
 
 
 def run(quick: bool = False) -> List[Figure]:
-    """Return robot-steps per second of the batch and of the single lockstep, and memory."""
-    duration = QUICK_DURATION if quick else DURATION
-    single = _in_child(0, duration)
-    single_rate = single['robot_steps'] / single['run_s']
-    figures = [Figure('single-robot lockstep, lqr, seed plant', single_rate,
-                      'robot-steps/s')]
-    for size in SIZES:
-        case = _in_child(size, duration)
-        rate = case['robot_steps'] / case['run_s']
-        target = '20 M in < 60 s (>= 3.3e5)' if size == SIZES[-1] else ''
-        figures.append(Figure(f'batch of {size}, lqr, seed plant', rate, 'robot-steps/s',
-                              baseline=single_rate, baseline_name='single-robot lockstep',
-                              target=target))
-        figures.append(Figure(f'  ratio to the single lockstep (N = {size})',
-                              rate / single_rate, 'x'))
-        figures.append(Figure(f'  set-up of the batch of {size} (designs, ZOHs)',
-                              case['setup_s'], 's'))
-        if size == SIZES[-1]:
-            figures.append(Figure(f'  peak memory, {size} robots x {duration:g} s at 1 kHz',
-                                  case['peak_MB'], 'MB', target='< 2048'))
+    """Return robot-steps per second of each model's batch and single lockstep, and memory."""
+    figures = []
+    for model, sizes in SIZES.items():
+        duration = DURATIONS[model][1 if quick else 0]
+        single = _in_child(0, duration, model)
+        single_rate = single['robot_steps'] / single['run_s']
+        figures.append(Figure(f'single-robot lockstep, lqr, {model} plant', single_rate,
+                              'robot-steps/s'))
+        for size in sizes:
+            case = _in_child(size, duration, model)
+            rate = case['robot_steps'] / case['run_s']
+            target = ('20 M in < 60 s (>= 3.3e5)' if model == 'seed' and size == sizes[-1]
+                      else '')
+            figures.append(Figure(f'batch of {size}, lqr, {model} plant', rate,
+                                  'robot-steps/s', baseline=single_rate,
+                                  baseline_name=f'single-robot lockstep ({model})',
+                                  target=target))
+            figures.append(Figure(f'  ratio to the single lockstep ({model}, N = {size})',
+                                  rate / single_rate, 'x'))
+            figures.append(Figure(f'  set-up of the batch of {size} ({model})',
+                                  case['setup_s'], 's'))
+            if size == sizes[-1]:
+                figures.append(Figure(f'  peak memory, {size} robots x {duration:g} s at 1 kHz '
+                                      f'({model})', case['peak_MB'], 'MB', target='< 2048'))
     return figures
 
 
 if __name__ == '__main__':
-    print(json.dumps(child(int(sys.argv[1]), float(sys.argv[2]))))
+    print(json.dumps(child(int(sys.argv[1]), float(sys.argv[2]), sys.argv[3])))
