@@ -8,6 +8,8 @@ difference is the order of the floating-point operations; measured below 2e-12).
 remainder N(omega) is checked against the plant's own effects through H_j⁻¹.
 """
 
+from dataclasses import replace
+
 from batch_helpers import (assert_pinned, base_params, robot, run_both, SCENARIO,
                            SIGNALS, variants)
 import numpy as np
@@ -19,6 +21,8 @@ from ssl_omni_sim.batch.plant import BatchPlant
 from ssl_omni_sim.plant.effects import plant_effects
 from ssl_omni_sim.plant.omni_plant import OmniPlant
 from ssl_omni_sim.plant.system import EffectSum
+from ssl_omni_sim.studies.lockstep import run_lockstep
+from ssl_omni_sim.studies.scenarios import random_scenario
 
 #: Agreement with the single plant, relative to each signal's largest value: the same
 #: integrator; what differs is round-off.
@@ -95,3 +99,20 @@ def test_the_remainder_is_the_plants_effects(model):
                         atol=1e-12 * np.max(np.abs(expected)) + 1e-300)
     if model == 'seed':
         assert np.all(remainder[3] == 0.0)    # no dry friction, no E3: the exact ZOH
+
+
+@pytest.mark.parametrize('model', ['rigid_body', 'traction'])
+def test_a_faster_plant_and_its_watchdog_are_the_single_plants(model):
+    """Plant at 2 kHz, watchdog tripping on the second plant step of each control period."""
+    base = robot(base_params(), model, motor_friction=0.002)
+    params = base.replace(plant=replace(base.plant, rate_hz=2000.0, command_timeout=0.0005))
+    scenario = random_scenario(2, segments=1, hold=0.3)
+    record = run_batch([params, params], scenario, traces=True)
+    single = run_lockstep(params, scenario)
+    for name in SIGNALS:
+        expected = getattr(single, name)
+        assert_allclose(record.traces[name][:, 1], expected, rtol=0.0,
+                        atol=RELATIVE * np.max(np.abs(expected)), err_msg=name)
+    # The recorded (second) plant step ran without current, yet the robot moved.
+    assert np.all(record.traces['applied_currents'] == 0.0)
+    assert np.max(np.abs(record.traces['twist'][:, :, 0])) > 0.01
