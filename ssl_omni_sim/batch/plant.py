@@ -69,7 +69,7 @@ _SERIES_ANGLE = 1e-3
 
 
 class BatchError(ValueError):
-    """A batch that cannot be built: mixed wheel counts or rates, a model not batched yet."""
+    """A batch that cannot be built: empty, mixed wheel counts or rates, a feature not batched."""
 
 
 class BatchSample(NamedTuple):
