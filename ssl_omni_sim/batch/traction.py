@@ -101,7 +101,11 @@ class BatchTraction:
     def __init__(self, models: Sequence[OmniModel], period: float, max_substep: float,
                  tolerance: float):
         """Take each robot's constants from its own TractionRates (see the module)."""
-        rates = [TractionRates(EffectSum(*plant_effects(model))) for model in models]
+        built = {}
+        for model in models:           # robots of equal parameters share their model
+            if id(model) not in built:
+                built[id(model)] = TractionRates(EffectSum(*plant_effects(model)))
+        rates = [built[id(model)] for model in models]
         self.count = len(models)
         self.wheel_count = n = models[0].wheel_count
         self.size = size = n + 3
