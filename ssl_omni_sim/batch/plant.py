@@ -1,5 +1,5 @@
 """
-The ``seed`` plant of N robots at once: eq. (21) behind the motor driver, exact ZOH (numpy).
+Every plant model of N robots at once: ``seed``, ``rigid_body`` and ``traction`` (numpy).
 
 Robot ``i`` of the batch is :class:`~ssl_omni_sim.plant.omni_plant.OmniPlant` of
 ``params[i]``, any robot, motor or wheel value per robot, a common wheel count n and plant
@@ -8,6 +8,8 @@ rate. Per step, for the whole batch, one array operation per term:
 ======================= ============================================== =================
 state                   wheel speeds omega_w (N, n), angles theta       rad/s, rad
                         (N, n), pose [x, y, psi] (N, 3), energy books   m, m, rad; J
+                        (``traction``: the body twist (N, 3) and the    m/s, rad/s
+                        true pose (N, 3) too)
 input                   current command (N, n), clamped to              A
                         ±motor.max_current, zero after
                         ``plant.command_timeout`` (the watchdog)
@@ -25,12 +27,25 @@ driver mode switch (``|d|∞ + |omega'(0)|∞ h φ1(‖A‖∞ h) >= V_s / (K N)
 own :class:`~ssl_omni_sim.plant.integrators.exact.ExactIntegrator`, switches located inside
 the step: the same integrator, not a second one.
 
-Not in the batch yet (refused with the reason): ``rigid_body`` and ``traction``, dry
-friction (``motor.coulomb_friction``, ``wheel.coulomb_friction`` > 0).
+``seed`` with dry friction (``motor.coulomb_friction``, ``wheel.coulomb_friction`` > 0,
+``T_c tanh(omega / plant.coulomb_speed)``) and ``rigid_body`` (Newton-Euler with the CM
+offset: the velocity-product term of MODEL_NOTES E3) are not linear per mode; the single
+plant integrates them with its general integrator (integrating-factor RK4, Lawson), and the
+batch with the same scheme vectorised, :class:`~ssl_omni_sim.batch.general.BatchGeneral`
+(a robot whose step may switch a driver mode again stepped alone on its own single-robot
+integrator). A batch with any such robot steps every robot that way (a ``seed`` robot
+without dry friction then has a zero remainder: its step is the exact ZOH again).
+
+``traction`` (wheels and body coupled by the floor's contact forces, the normal loads
+solved with the accelerations, roller friction, lift-off, dry friction) is the single
+plant's ROS2 step on its fused law, vectorised with each robot's own adaptive sub-steps:
+:class:`~ssl_omni_sim.batch.traction.BatchTraction`. Its sample carries the slip speeds,
+normal loads, lifted wheels and the true twist and pose. A batch that mixes ``traction``
+robots with others steps them as two batches, one per integrator, and merges the samples.
 """
 
 import math
-from typing import Dict, List, NamedTuple, Sequence
+from typing import Dict, List, NamedTuple, Optional, Sequence
 
 import numpy as np
 from scipy.linalg import expm
@@ -38,8 +53,12 @@ from scipy.linalg import expm
 from ssl_omni_control.model import se2
 from ssl_omni_control.model.dynamics import coulomb_torque, OmniModel
 from ssl_omni_control.model.schema import OmniParams
+from ssl_omni_sim.batch.general import BatchGeneral
+from ssl_omni_sim.batch.traction import BatchTraction
 from ssl_omni_sim.plant.effects import plant_effects
-from ssl_omni_sim.plant.integrators.exact import ExactIntegrator
+from ssl_omni_sim.plant.integrators.exact import exact_applies, ExactIntegrator
+from ssl_omni_sim.plant.integrators.general import GeneralIntegrator
+from ssl_omni_sim.plant.omni_plant import DEFAULT_MAX_SUBSTEP, DEFAULT_TOLERANCE
 from ssl_omni_sim.plant.system import EffectSum
 
 #: Steps of encoder noise drawn at a time from each robot's generator (the stream is the
@@ -50,7 +69,7 @@ _SERIES_ANGLE = 1e-3
 
 
 class BatchError(ValueError):
-    """A batch that cannot be built: mixed wheel counts or rates, a model not batched yet."""
+    """A batch that cannot be built: empty, mixed wheel counts or rates, a feature not batched."""
 
 
 class BatchSample(NamedTuple):
@@ -73,6 +92,17 @@ class BatchSample(NamedTuple):
         ``|P omega_w|`` [rad/s] (MODEL_NOTES P2).
     electrical_energy, copper_loss : ndarray, shape (N,)
         Energy since the reset [J].
+    slip_speeds : ndarray, shape (N, n)
+        ``s = r omega_w - M v_r`` [m/s] with v_r the body's own twist (``traction``); zero
+        on the no-slip models.
+    true_twist, true_pose : ndarray, shape (N, 3)
+        The body's own twist (base_link) and pose (odom): ``traction``'s body states and
+        their integral; ``body_twist`` and ``pose`` themselves without slip.
+    normal_loads : ndarray, shape (N, n), or None
+        Normal loads [N], clamped at zero, solved with the contact forces (``traction``);
+        None on a batch of no-slip models (not batched), NaN for those in a mixed batch.
+    lifted_wheels : ndarray of int, shape (N,)
+        Wheels whose load was clamped at zero (zero on the no-slip models).
 
     """
 
@@ -85,6 +115,11 @@ class BatchSample(NamedTuple):
     null_space_speed: np.ndarray
     electrical_energy: np.ndarray
     copper_loss: np.ndarray
+    slip_speeds: np.ndarray
+    true_twist: np.ndarray
+    true_pose: np.ndarray
+    normal_loads: Optional[np.ndarray]
+    lifted_wheels: np.ndarray
 
 
 def wheel_state_space(models: Sequence[OmniModel]):
@@ -101,19 +136,20 @@ def wheel_state_space(models: Sequence[OmniModel]):
     return -damping[:, None, None] * inverse, gain[:, None, None] * inverse
 
 
-def batched_augmented_zoh(state: np.ndarray, inputs: np.ndarray, period: float) -> np.ndarray:
+def batched_augmented_zoh(state: np.ndarray, inputs: np.ndarray, period) -> np.ndarray:
     """
     Return G, shape (N, 2n, 2n): ``[omega(h); Δtheta] = G [omega(0); u]`` per robot.
 
     Van Loan's block exponential, as :func:`~ssl_omni_sim.plant.linear.augmented_zoh`, of
-    ``[[A, 0, B], [I, 0, 0], [0, 0, 0]] h`` for the whole batch in one ``expm`` call.
+    ``[[A, 0, B], [I, 0, 0], [0, 0, 0]] h`` for the whole batch in one ``expm`` call; h
+    [s] is one step for all, or one per robot, shape (N,).
     """
     count, n = state.shape[0], state.shape[1]
     augmented = np.zeros((count, 3 * n, 3 * n))
     augmented[:, :n, :n] = state
     augmented[:, :n, 2 * n:] = inputs
     augmented[:, n:2 * n, :n] = np.eye(n)
-    exponential = expm(augmented * period)
+    exponential = expm(augmented * np.reshape(period, (-1, 1, 1)))
     flow = np.empty((count, 2 * n, 2 * n))
     flow[:, :, :n] = exponential[:, :2 * n, :n]
     flow[:, :, n:] = exponential[:, :2 * n, 2 * n:]
@@ -131,12 +167,13 @@ def arc_coefficients(angle: np.ndarray):
 
 
 def advance_poses(pose: np.ndarray, travel: np.ndarray, start_twist: np.ndarray,
-                  end_twist: np.ndarray, period: float) -> np.ndarray:
+                  end_twist: np.ndarray, period) -> np.ndarray:
     """
     Return the poses (N, 3) after a step: :func:`se2.advance_pose` for every robot.
 
     ``travel`` (N, 3) is ``∫ [v, v_n, omega] dt`` over the step (body frame), the twists
-    (N, 3) those at its start and end: ``g(h) = g(0) exp(Ω)`` with the second Magnus term.
+    (N, 3) those at its start and end: ``g(h) = g(0) exp(Ω)`` with the second Magnus term;
+    ``period`` [s] one for all or one per robot, shape (N,).
     """
     factor = period * period / 12.0
     v0, n0, w0 = start_twist[:, 0], start_twist[:, 1], start_twist[:, 2]
@@ -186,18 +223,16 @@ def common_value(params: Sequence[OmniParams], value_of, what: str):
 def _check(params: Sequence[OmniParams]) -> None:
     common_value(params, lambda p: p.robot.wheel_count, 'wheel count')
     common_value(params, lambda p: p.plant.rate_hz, 'plant.rate_hz')
-    for index, p in enumerate(params):
-        if p.plant.model != 'seed':
-            raise BatchError(f'robot {index}: plant.model {p.plant.model!r} is not batched '
-                             "yet (only 'seed')")
-        if coulomb_torque(p.motor, p.wheel) > 0.0:
-            raise BatchError(f'robot {index}: dry friction (motor.coulomb_friction, '
-                             'wheel.coulomb_friction > 0) is not batched yet')
+
+
+def _exact(params: OmniParams) -> bool:
+    """Return whether the single plant of ``params`` takes the exact integrator."""
+    return params.plant.model == 'seed' and coulomb_torque(params.motor, params.wheel) == 0.0
 
 
 class BatchPlant:
     """
-    N ``seed`` plants stepped together at ``plant.rate_hz`` (see the module).
+    N ``seed`` or ``rigid_body`` plants stepped together at ``plant.rate_hz`` (see the module).
 
     Parameters
     ----------
@@ -207,8 +242,12 @@ class BatchPlant:
     Raises
     ------
     BatchError
-        For an empty batch, mixed wheel counts or plant rates, a plant model other than
-        ``seed``, or dry friction.
+        For an empty batch, or mixed wheel counts or plant rates.
+
+    Notes
+    -----
+    A batch that mixes ``traction`` robots with others is two batches, one per integrator,
+    stepped together; their samples are merged in the robots' order.
 
     """
 
@@ -217,6 +256,22 @@ class BatchPlant:
         params = list(params)
         _check(params)
         self.params = params
+        self.count = len(params)
+        self._groups: List = []
+        traction = np.array([p.plant.model == 'traction' for p in params])
+        if traction.any() and not traction.all():
+            self._groups = [(indices, BatchPlant([params[i] for i in indices.tolist()]))
+                            for indices in (np.flatnonzero(~traction),
+                                            np.flatnonzero(traction))]
+            self.wheel_count = self._groups[0][1].wheel_count
+            self.period = self._groups[0][1].period
+            self.general = self.traction = None
+            self.models = [None] * self.count
+            for indices, group in self._groups:
+                for index, model in zip(indices.tolist(), group.models):
+                    self.models[index] = model
+            self.fast_steps = self.located_steps = 0
+            return
         cache: Dict[OmniParams, OmniModel] = {}
         models = []
         for robot in params:
@@ -225,7 +280,6 @@ class BatchPlant:
                 model = cache[robot] = OmniModel(robot)
             models.append(model)
         self.models = models
-        self.count = len(params)
         self.wheel_count = n = models[0].wheel_count
         self.period = period = 1.0 / params[0].plant.rate_hz
         state, inputs = wheel_state_space(models)
@@ -260,7 +314,19 @@ class BatchPlant:
         self._seeds = [p.plant.noise_seed for p in params]
         self._timeout_steps = np.array([p.plant.command_timeout for p in params]) / period \
             - 1e-9
-        self._integrators: Dict[int, ExactIntegrator] = {}
+        self._integrators: Dict[int, object] = {}
+        #: The general integrator of the batch, None where every robot is exact (``seed``
+        #: without dry friction).
+        self.general = None
+        #: The Rosenbrock integrator of a batch of ``traction`` robots, else None.
+        self.traction = None
+        if params[0].plant.model == 'traction':
+            self.traction = BatchTraction(models, period, DEFAULT_MAX_SUBSTEP,
+                                          DEFAULT_TOLERANCE)
+        elif not all(_exact(p) for p in params):
+            inverse = np.stack([np.linalg.inv(model.H_j) for model in models])
+            self.general = BatchGeneral(models, state, inputs, inverse, period,
+                                        DEFAULT_MAX_SUBSTEP, batched_augmented_zoh)
         #: Robot-steps integrated by the batch's fast path and by the located fallback.
         self.fast_steps = 0
         self.located_steps = 0
@@ -268,6 +334,8 @@ class BatchPlant:
 
     def reset(self) -> BatchSample:
         """Bring every robot to rest at the origin, energy books empty, no command."""
+        if self._groups:
+            return self._merge([group.reset() for _, group in self._groups])
         n, count = self.wheel_count, self.count
         self._speeds = np.zeros((count, n))
         self._angles = np.zeros((count, n))
@@ -283,11 +351,43 @@ class BatchPlant:
         # The single plant draws once when built (its own reset) and once per reset: the
         # stream of a fresh OmniPlant reset once, as run_lockstep sees it.
         self._measure(self._speeds)
-        zeros = np.zeros((count, n))
-        return BatchSample(self._speeds, self._measure(self._speeds), zeros,
-                           np.zeros(count, bool),
-                           self._twist, self._pose, np.zeros(count), self._electrical,
-                           self._copper)
+        self._no_slip = np.zeros((count, n))
+        self._no_lift = np.zeros(count, int)
+        if self.traction is not None:
+            self._velocity = np.zeros((count, n + 3))
+            self._true_pose, self._true_twist = np.zeros((count, 3)), np.zeros((count, 3))
+            self.traction.reset()
+        return self._sample(self._speeds, np.zeros((count, n)), np.zeros(count, bool),
+                            self._twist, self._pose, np.zeros(count))
+
+    def _merge(self, samples: Sequence[BatchSample]) -> BatchSample:
+        """Return the groups' samples as one, in the robots' order (loads NaN if none)."""
+        fields = []
+        for name in BatchSample._fields:
+            parts = [getattr(sample, name) for sample in samples]
+            template = next(part for part in parts if part is not None)
+            merged = np.full((self.count,) + template.shape[1:],
+                             np.nan if template.dtype.kind == 'f' else 0, template.dtype)
+            for (indices, _), part in zip(self._groups, parts):
+                if part is not None:
+                    merged[indices] = part
+            fields.append(merged)
+        return BatchSample(*fields)
+
+    def _sample(self, speeds: np.ndarray, applied: np.ndarray, limited: np.ndarray,
+                twist: np.ndarray, pose: np.ndarray, null: np.ndarray) -> BatchSample:
+        """Return the sample of the state just taken (the floor's for ``traction``)."""
+        if self.traction is None:
+            return BatchSample(speeds, self._measure(speeds), applied, limited, twist, pose,
+                               null, self._electrical, self._copper, self._no_slip, twist,
+                               pose, None, self._no_lift)
+        n = self.wheel_count
+        floor = self.traction.contact(self._velocity, slice(None))
+        slip = floor.scaled[:, :n] * self.traction.slip_velocity[:, None]
+        return BatchSample(speeds, self._measure(speeds), applied, limited, twist, pose, null,
+                           self._electrical, self._copper, slip, self._true_twist,
+                           self._true_pose, floor.loads[:, :n],
+                           np.count_nonzero(floor.lifted[:, :n], axis=1))
 
     def command(self, currents: np.ndarray) -> None:
         """
@@ -300,31 +400,57 @@ class BatchPlant:
 
         """
         currents = np.asarray(currents, dtype=float)
-        if currents.shape != self._command.shape:
-            raise ValueError(f'currents must have shape {self._command.shape}, got '
-                             f'{currents.shape}')
+        shape = (self.count, self.wheel_count)
+        if currents.shape != shape:
+            raise ValueError(f'currents must have shape {shape}, got {currents.shape}')
         if not np.isfinite(currents).all():
             raise ValueError('currents must be finite')
+        if self._groups:
+            for indices, group in self._groups:
+                group.command(currents[indices])
+            return
         limit = self._max_current[:, None]
         np.clip(currents, -limit, limit, out=self._command)
         self._since_command[:] = 0.0
 
-    def _integrator(self, index: int) -> ExactIntegrator:
-        """Return the single plant's exact integrator of robot ``index`` (built once)."""
-        integrator = self._integrators.get(index)
-        if integrator is None:
+    def _integrator(self, index: int):
+        """
+        Return the single plant's step of robot ``index`` (built once): ``f(speeds, u)``.
+
+        The exact integrator where :func:`exact_applies`, else the general one, as
+        :class:`~ssl_omni_sim.plant.omni_plant.OmniPlant` chooses.
+        """
+        step = self._integrators.get(index)
+        if step is None:
             model = self.models[index]
             base, driver, further = plant_effects(model)
-            integrator = ExactIntegrator(EffectSum(base, driver, further), self.period,
-                                         self._twist_map[index], self._projector[index])
-            self._integrators[index] = integrator
-        return integrator
+            system = EffectSum(base, driver, further)
+            if exact_applies(system) is None:
+                step = ExactIntegrator(system, self.period, self._twist_map[index],
+                                       self._projector[index]).step
+            else:
+                general = GeneralIntegrator(system, self.period, DEFAULT_MAX_SUBSTEP)
+                extra = np.zeros(0)
+
+                def step(speeds, command, general=general, extra=extra):
+                    return general.step(speeds, extra, command)
+            self._integrators[index] = step
+        return step
 
     def step(self) -> BatchSample:
         """Advance every robot one step of ``1 / plant.rate_hz``; return the batch sample."""
+        if self._groups:
+            samples = [group.step() for _, group in self._groups]
+            self.fast_steps = sum(group.fast_steps for _, group in self._groups)
+            self.located_steps = sum(group.located_steps for _, group in self._groups)
+            return self._merge(samples)
         period = self.period
         tripped = self._since_command >= self._timeout_steps
         command = np.where(tripped[:, None], 0.0, self._command)
+        if self.traction is not None:
+            return self._traction_step(command)
+        if self.general is not None:
+            return self._general_step(command)
         speeds = self._speeds
         stimulus = np.concatenate((speeds, command), axis=1)
         rows = self._rows
@@ -343,32 +469,89 @@ class BatchPlant:
         squares = np.einsum('ni,ni->n', command, command)
         copper = self._resistance * squares * period
         electrical = copper + self._emf * np.einsum('ni,ni->n', command, travel)
+        applied, limited = self._settle(command, located, new_speeds, travel, pose, new_twist,
+                                        copper, electrical)
+        null = result[:, rows['null']]
+        if located.any():
+            null = np.einsum('nij,nj->ni', self._projector, new_speeds)
+        return self._sample(new_speeds, applied, limited, new_twist, pose,
+                            np.sqrt(np.einsum('ni,ni->n', null, null)))
+
+    def _general_step(self, command: np.ndarray) -> BatchSample:
+        """Advance every robot on the general integrator (see the module)."""
+        result = self.general.step(self._speeds, command, self._modal, self._half_band,
+                                   self._input_factor, self._emf, self._resistance)
+        speeds, travel = result.speeds, result.travel
+        electrical, copper = result.electrical, result.copper
+        pose, twist = self._pose, self._twist
+        twist_map = self._twist_map
+        for length, angle, end_speeds in result.pieces:
+            end_twist = np.einsum('nij,nj->ni', twist_map, end_speeds)
+            pose = advance_poses(pose, np.einsum('nij,nj->ni', twist_map, angle), twist,
+                                 end_twist, length)
+            twist = end_twist
+        applied, limited = self._settle(command, result.located, speeds, travel, pose, twist,
+                                        copper, electrical)
+        null = np.einsum('nij,nj->ni', self._projector, speeds)
+        return self._sample(speeds, applied, limited, twist, pose,
+                            np.sqrt(np.einsum('ni,ni->n', null, null)))
+
+    def _traction_step(self, command: np.ndarray) -> BatchSample:
+        """Advance every robot on the batched Rosenbrock integrator (``traction``)."""
+        n, period = self.wheel_count, self.period
+        result = self.traction.step(self._velocity, command)
+        velocity, travel = result.velocity, result.travel
+        speeds, body = velocity[:, :n], velocity[:, n:]
+        # One SE(2) arc per plant step for each pose, as the single plant's: the wheel
+        # odometry of the angles, the true pose of the body twist.
+        twist = np.einsum('nij,nj->ni', self._twist_map, speeds)
+        angle = travel[:, :n]
+        self._pose = advance_poses(self._pose, np.einsum('nij,nj->ni', self._twist_map, angle),
+                                   self._twist, twist, period)
+        self._true_pose = advance_poses(self._true_pose, travel[:, n:], self._true_twist, body,
+                                        period)
+        self._twist, self._true_twist = twist, body
+        self._velocity = velocity
+        self._speeds = speeds
+        self._angles += angle
+        self._electrical += result.integrals[:, 0]
+        self._copper += result.integrals[:, 1]
+        self._since_command += 1.0
+        self.fast_steps += self.count
+        null = np.einsum('nij,nj->ni', self._projector, speeds)
+        return self._sample(speeds, result.current_integral / period, result.limited.any(axis=1),
+                            twist, self._pose, np.sqrt(np.einsum('ni,ni->n', null, null)))
+
+    def _settle(self, command: np.ndarray, located: np.ndarray, speeds: np.ndarray,
+                travel: np.ndarray, pose: np.ndarray, twist: np.ndarray, copper: np.ndarray,
+                electrical: np.ndarray):
+        """
+        Step the ``located`` robots alone, then take the step's state; return the driver's.
+
+        The arrays (N, ...) hold the batch's step and are overwritten for those robots;
+        returns (applied currents (N, n) [A], voltage-limited (N,)).
+        """
         applied = command.copy()
         limited = np.zeros(self.count, bool)
         for index in np.flatnonzero(located).tolist():
-            self._located(index, command[index], new_speeds, travel, applied, limited, pose,
-                          new_twist, copper, electrical)
+            self._located(index, command[index], speeds, travel, applied, limited, pose,
+                          twist, copper, electrical)
         self.located_steps += int(located.sum())
         self.fast_steps += self.count - int(located.sum())
         self._electrical += electrical
         self._copper += copper
-        self._speeds = new_speeds
+        self._speeds = speeds
         self._angles += travel
-        self._pose, self._twist = pose, new_twist
+        self._pose, self._twist = pose, twist
         self._since_command += 1.0
-        null = result[:, rows['null']]
-        if located.any():
-            null = np.einsum('nij,nj->ni', self._projector, new_speeds)
-        return BatchSample(new_speeds, self._measure(new_speeds), applied, limited, new_twist,
-                           pose, np.sqrt(np.einsum('ni,ni->n', null, null)), self._electrical,
-                           self._copper)
+        return applied, limited
 
     def _located(self, index: int, command: np.ndarray, speeds: np.ndarray,
                  travel: np.ndarray, applied: np.ndarray, limited: np.ndarray,
                  pose: np.ndarray, twist: np.ndarray, copper: np.ndarray,
                  electrical: np.ndarray) -> None:
         """Step robot ``index`` alone on the single plant's integrator (mode switches)."""
-        result = self._integrator(index).step(self._speeds[index].copy(), command.copy())
+        result = self._integrator(index)(self._speeds[index].copy(), command.copy())
         twist_map = self._twist_map[index]
         robot_pose = tuple(self._pose[index].tolist())
         robot_twist = tuple(self._twist[index].tolist())
