@@ -15,12 +15,43 @@ and fixtures for a test's arguments: ``report_params`` (the shipped report confi
 ``default_params`` (the MODEL_NOTES defaults).
 """
 
+import fcntl
 import os
 import tempfile
 
+#: Test processes claim a ROS domain each by a lock file here, held while they run.
+DOMAIN_LOCKS = os.path.join(tempfile.gettempdir(), 'ssl_omni_test_domains')
+_DOMAIN_LOCK = None
+
+
+def claim_domain() -> int:
+    """
+    Return a ROS domain id in 1..100 that no other test process of this machine holds.
+
+    Each id is a lock file (flock, released when the process ends, however it ends); the
+    search starts at the process id's, so that parallel runs rarely compete. Two processes
+    from the pid alone shared a domain now and then (one run's plant answered another's).
+    """
+    global _DOMAIN_LOCK
+    os.makedirs(DOMAIN_LOCKS, exist_ok=True)
+    first = os.getpid() % 100
+    for offset in range(100):
+        domain = 1 + (first + offset) % 100
+        stream = open(os.path.join(DOMAIN_LOCKS, f'{domain}.lock'), 'w')
+        try:
+            fcntl.flock(stream, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            stream.close()
+            continue
+        _DOMAIN_LOCK = stream
+        return domain
+    raise RuntimeError(f'every ROS domain 1..100 is held by a test process ({DOMAIN_LOCKS})')
+
+
 # Before anything imports rclpy: each pytest process gets its own ROS_DOMAIN_ID and stays on
 # this machine, so parallel runs never talk to each other, and rclpy can log without HOME.
-os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
+if 'ROS_DOMAIN_ID' not in os.environ:
+    os.environ['ROS_DOMAIN_ID'] = str(claim_domain())
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 if not os.environ.get('ROS_LOG_DIR'):

@@ -33,6 +33,14 @@ ROOT = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(__file__)),
 BIN = os.path.dirname(sys.executable)
 
 
+#: The plant of the closed-loop tests of separate processes: at most two steps on one
+#: command, then it waits for the next (plant.max_wait_for_command at most, 0.1 s of wall time
+#: by default). On a loaded 2-core machine the controller's process is descheduled for tens
+#: of ms at times; a plant that ran on meanwhile drove the robot on a stale command for a
+#: delay far past the one the LQR is designed for, and the loop rang (odom omega +-26 rad/s).
+#: ``ssl_omni run --realtime`` does the same; the README's Reliability section says why.
+PACED_PLANT = {'plant.max_steps_per_command': 2}
+
 #: prctl(2) option: a signal for the child when the thread that started it ends.
 _PR_SET_PDEATHSIG = 1
 

@@ -27,7 +27,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
-from process_helpers import config_path, NodeProcess, take_all
+from process_helpers import config_path, NodeProcess, PACED_PLANT, take_all
 import pytest
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -38,13 +38,6 @@ from std_msgs.msg import Float64MultiArray
 pytestmark = pytest.mark.ros
 
 CONFIG = config_path('itandroids_ss.yaml')
-#: The plant takes at most two steps on one command, then waits for the next (at most
-#: plant.max_wait_for_command, 0.1 s of wall time by default): on a loaded 2-core machine the
-#: controller's process is descheduled for tens of ms at times, and a plant that ran on
-#: meanwhile would drive the robot on a stale command for a delay far past the one the LQR is
-#: designed for (the loop rings at 26 rad/s). ``ssl_omni run --realtime`` does the same (waiting as long as it
-#: takes); what is tested here is what the nodes do when the other one dies or comes back.
-PLANT_PARAMETERS = {'plant.max_steps_per_command': 2}
 #: The defaults of the schema (ssl_omni_control/params.py), which the config keeps.
 FEEDBACK_TIMEOUT = 0.05
 CONTROL_PERIOD = 1e-3
@@ -295,7 +288,7 @@ def _stop_all(*processes) -> dict:
 
 def test_plant_killed_then_restarted():
     """SIGKILL of the plant: zero current within the feedback timeout, ERROR, recovery."""
-    plant = NodeProcess('omni_plant', CONFIG, PLANT_PARAMETERS)
+    plant = NodeProcess('omni_plant', CONFIG, PACED_PLANT)
     controller = NodeProcess('omni_controller', CONFIG)
     restarted = None
     try:
@@ -328,7 +321,7 @@ def test_plant_killed_then_restarted():
                 first_zero = _first_zero(observer.commands, killed, zero)
                 _check_survivor(controller)
 
-                restarted = NodeProcess('omni_plant', CONFIG, PLANT_PARAMETERS)
+                restarted = NodeProcess('omni_plant', CONFIG, PACED_PLANT)
                 closed, tracked = wait_for_recovery(executor, observer, restarted,
                                                     observer.commands, lambda value: value > 0.0)
                 figures = restart_figures(restarted, observer, 'plant (', closed, tracked)
@@ -357,7 +350,7 @@ def test_plant_killed_then_restarted():
 
 def test_controller_killed_then_restarted():
     """SIGKILL of the controller: the plant's watchdog zeroes the current; recovery."""
-    plant = NodeProcess('omni_plant', CONFIG, PLANT_PARAMETERS)
+    plant = NodeProcess('omni_plant', CONFIG, PACED_PLANT)
     controller = NodeProcess('omni_controller', CONFIG)
     restarted = None
     try:

@@ -40,7 +40,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
-from process_helpers import ProcessGroup
+from process_helpers import PACED_PLANT, parameter_arguments, ProcessGroup
 import psutil
 import pytest
 from rclpy.node import Node
@@ -369,7 +369,7 @@ def test_malformed_and_extreme_messages(tmp_path, stamped):
     controller_arguments = ['-p', 'controller.use_stamped_cmd_vel:=true'] if stamped else []
     try:
         nodes.start('omni_plant', [os.path.join(BIN, 'omni_plant'), '--ros-args',
-                                   '--params-file', CONFIG])
+                                   '--params-file', CONFIG, *parameter_arguments(PACED_PLANT)])
         nodes.start('omni_controller', [os.path.join(BIN, 'omni_controller'), '--ros-args',
                                         '--params-file', CONFIG, *controller_arguments])
         with ros_context() as context:

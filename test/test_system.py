@@ -12,6 +12,7 @@ import time
 
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
+from process_helpers import PACED_PLANT, parameter_arguments
 import pytest
 from rclpy.node import Node
 from ros_helpers import executor_with, ros_context, spin_until
@@ -54,7 +55,7 @@ def _stop(process):
 def test_twist_moves_the_robot(config, sim_time):
     """A forward-and-turning cmd_vel gives that twist in odom and a pose that follows it."""
     path = os.path.join(ROOT, 'config', config)
-    plant = _start('omni_plant', '--params-file', path)
+    plant = _start('omni_plant', '--params-file', path, *parameter_arguments(PACED_PLANT))
     controller = _start('omni_controller', '--params-file', path,
                         '-p', f'use_sim_time:={"true" if sim_time else "false"}')
     try:
@@ -72,11 +73,17 @@ def test_twist_moves_the_robot(config, sim_time):
                 assert spin_until(executor, settled, timeout=30.0), (
                     operator.odometry[-1].twist.twist if operator.odometry else 'no odom')
                 start = operator.odometry[-1]
-                spin_until(executor, lambda: False, timeout=1.0)
+
+                def simulated(message) -> float:
+                    return message.header.stamp.sec + message.header.stamp.nanosec * 1e-9
+
+                # A second of simulated time: more wall time when the plant waits for the
+                # controller (PACED_PLANT) on a loaded machine.
+                assert spin_until(executor, lambda: simulated(operator.odometry[-1])
+                                  - simulated(start) >= 1.0, timeout=30.0)
                 end = operator.odometry[-1]
-        elapsed = (end.header.stamp.sec - start.header.stamp.sec
-                   + (end.header.stamp.nanosec - start.header.stamp.nanosec) * 1e-9)
-        assert elapsed > 0.5
+        elapsed = simulated(end) - simulated(start)
+        assert elapsed >= 1.0
         moved = ((end.pose.pose.position.x - start.pose.pose.position.x) ** 2
                  + (end.pose.pose.position.y - start.pose.pose.position.y) ** 2) ** 0.5
         # On a circle of radius v / omega = 0.5 m the chord is 2 R sin(omega t / 2).

@@ -35,7 +35,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
-from process_helpers import config_path, NodeProcess, take_all
+from process_helpers import config_path, NodeProcess, PACED_PLANT, take_all
 import pytest
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -360,7 +360,7 @@ def test_link_down_and_up(two_hosts):
     robot, base = two_hosts.prefix(two_hosts.robot), two_hosts.prefix(two_hosts.base)
     processes = []
     try:
-        plant = NodeProcess('omni_plant', CONFIG, prefix=robot, env=env)
+        plant = NodeProcess('omni_plant', CONFIG, PACED_PLANT, prefix=robot, env=env)
         controller = NodeProcess('omni_controller', CONFIG, prefix=base, env=env)
         # Each observer also reads the other end's stream across the link: its last sample
         # before the cut times the cut better than the ``ip`` command does.
