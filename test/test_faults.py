@@ -55,8 +55,11 @@ DELIVERY_ALLOWANCE = 0.02
 #: time the publisher did not run, or samples lost on the way: an allowance either way [s].
 STALL_GAP = 0.003
 #: The output is watched for OBSERVE s after the kill: it must be zero from some sample on
-#: (see :func:`settled_zero`), and seen zero for at least STAYS s of that [s].
-OBSERVE = 3.0
+#: (see :func:`settled_zero`), and seen zero for at least STAYS s of that [s]. Long enough for
+#: the survivor's stall that Fast DDS's shared-memory transport causes at times when its peer
+#: dies (1-4 s, README "Reliability"; such a stall is measured and printed, and the bounds
+#: add it: it is the middleware's, not the node's).
+OBSERVE = 7.0
 STAYS = 0.5
 #: Generous bounds for what takes seconds: start-up, discovery, the 1 Hz diagnostics [s].
 START_TIMEOUT = 30.0
