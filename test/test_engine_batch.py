@@ -8,7 +8,11 @@ plants both engines integrate exactly (the batch is pinned to the single classes
 figures that are zero in exact arithmetic (the null-space speed of a symmetric robot, a
 steady-state error of a settled step) agree within :data:`ROUND_OFF` in their own unit
 (measured: below 2e-12 relative and 2e-13 absolute). Settling times, step counts and modes
-are equal. The runs go through real worker processes on a 0.7-second scenario.
+are equal. On ``traction`` plants on a slippery floor (and ``rigid_body`` with dry friction)
+the batch steps each robot as the single plant does (pinned by ``test_batch_traction.py``
+and ``test_batch_general.py``), and the floor's figures (peak and RMS slip, sliding time,
+odometry drift) agree within the same :data:`RELATIVE`. The runs go through real worker
+processes on a 0.7-second scenario.
 """
 
 import contextlib
@@ -39,7 +43,8 @@ segments:
   - {t: 0.0, twist: [1.0, 0.5, 0.0]}
   - {t: 0.35, twist: [0.0, 0.0, 3.0]}
 """
-#: The report's robot without the floor's traction limit (the batch does not shape it yet).
+#: The report's robot without the floor's traction limit: the reference asks more than a
+#: slippery floor gives, so the traction grid's wheels slide.
 NO_TRACTION_LIMIT = {'controller.traction_limit': False}
 CLOSED_LOOP = [name for name, _ in engine.CLOSED_LOOP_COLUMNS]
 SETTLING = [name for name in CLOSED_LOOP if name.startswith('settling_time')]
@@ -84,6 +89,24 @@ GRID_TASKS = [tuple(overrides) for overrides in itertools.product(
     [('plant.driver', 'voltage_limited'), ('plant.driver', 'ideal_current')])]
 GRID_TASKS[3] += (('plant.encoder_noise_std', 0.3),)
 GRID_TASKS[6] += (('motor.max_current', 1.5),)         # saturates: the limit is exercised
+#: A slippery floor (mu 0.3, half the report's): traction plants whose wheels slide, with
+#: and without the reference's traction limit, both controllers, torque vectoring and the
+#: velocity-product feedforward on one each.
+SLIPPERY = (('plant.model', 'traction'), ('floor.mu', 0.3))
+TRACTION_TASKS = [SLIPPERY + tuple(overrides) for overrides in itertools.product(
+    [('controller.mode', 'lqr'), ('controller.mode', 'siso')],
+    [('robot.mass', 2.2), ('robot.mass', 2.8)],
+    [('controller.traction_limit', False), ('controller.traction_limit', True)])]
+TRACTION_TASKS[3] += (('controller.traction_allocation', True),)
+TRACTION_TASKS[4] += (('controller.feedforward_velocity_product', True),)
+#: rigid_body with and without dry friction: the general integrator, a group of its own.
+GENERAL_TASKS = [(('plant.model', 'rigid_body'), ('floor.mu', 0.3), *overrides)
+                 for overrides in itertools.product(
+                     [('motor.coulomb_friction', 0.0), ('motor.coulomb_friction', 0.002)],
+                     [('controller.mode', 'lqr'), ('controller.mode', 'siso')])]
+#: The floor's figures of the report, beside the sweep's columns.
+FLOOR_REPORT = ('peak_slip', 'rms_slip', 'sliding_time', 'odom_drift', 'odom_heading_drift',
+                'peak_odom_drift')
 
 
 def assert_same_figures(batched, single, label=''):
@@ -138,10 +161,43 @@ def test_the_batched_reports_are_the_single_ones(grid_outcomes):
         assert mine.report.peak_slip == theirs.report.peak_slip == (0.0,) * 4
 
 
+@pytest.fixture(scope='module')
+def slip_outcomes(scenario_file):
+    """Return the traction and rigid_body grids' outcomes on each engine (2 jobs)."""
+    scenarios = {'short': load_scenario_file(scenario_file)}
+    tasks = [(overrides, 'short') for overrides in TRACTION_TASKS + GENERAL_TASKS]
+    return {name: engine.evaluate(_base(), scenarios, tasks, jobs=2, engine=name)
+            for name in ('batch', 'single')}
+
+
+def test_the_batched_traction_grid_has_the_single_engines_slip_figures(slip_outcomes):
+    """Traction on mu 0.3 and rigid_body: every column, the floor's too, within 1e-9."""
+    batched, single = slip_outcomes['batch'], slip_outcomes['single']
+    tasks = TRACTION_TASKS + GENERAL_TASKS
+    assert [outcome.engine for outcome in batched] == ['batch'] * len(tasks)
+    assert all(outcome.error == '' and outcome.fallback == '' for outcome in batched + single)
+    for task, mine, theirs in zip(tasks, batched, single):
+        assert_same_figures(mine, theirs, engine.describe(task))
+        for name in FLOOR_REPORT:
+            assert_allclose(getattr(mine.report, name), getattr(theirs.report, name),
+                            rtol=RELATIVE, atol=ROUND_OFF,
+                            err_msg=f'{engine.describe(task)} {name}')
+    # The floor's figures are not zeros: every traction robot slid and its odometry drifted,
+    # the traction limit slid less; the no-slip rigid_body has none.
+    traction = [outcome.figures for outcome in batched[:len(TRACTION_TASKS)]]
+    assert all(figures['peak_slip_mps'] > 0.05 and figures['sliding_time_s'] > 0.05
+               and figures['odom_drift_m'] > 1e-3 for figures in traction)
+    assert traction[0]['sliding_time_s'] > 4 * traction[1]['sliding_time_s']
+    assert len({figures['odom_drift_m'] for figures in traction}) == len(traction)
+    for outcome in batched[len(TRACTION_TASKS):]:
+        assert outcome.figures['peak_slip_mps'] == outcome.figures['odom_drift_m'] == 0.0
+
+
 def test_a_run_record_of_the_batch_is_the_single_runs(scenario_file):
-    """batch_run_records gives run_lockstep's arrays for each robot, within 1e-9."""
+    """batch_run_records gives run_lockstep's arrays for each robot, slip too, within 1e-9."""
     scenario = load_scenario_file(scenario_file)
-    params = [engine.variant_params(_base(), task) for task in GRID_TASKS[:3]]
+    params = [engine.variant_params(_base(), task)
+              for task in GRID_TASKS[:3] + [TRACTION_TASKS[0]]]
     records = engine.batch_run_records(run_batch(params, scenario, traces=True), params)
     for robot, record in zip(params, records):
         single = run_lockstep(robot, scenario)
@@ -155,6 +211,11 @@ def test_a_run_record_of_the_batch_is_the_single_runs(scenario_file):
             assert_allclose(getattr(record, name), expected, rtol=0.0,
                             atol=RELATIVE * max(1.0, np.max(np.abs(expected))), err_msg=name)
         assert_allclose(record.copper_loss, single.copper_loss, rtol=RELATIVE)
+        assert record.slip_velocity == single.slip_velocity
+    # The traction robot slid, and its odometry left the truth: the arrays are not zeros.
+    assert np.max(np.abs(records[3].slip_speeds)) > 0.1
+    assert np.max(np.abs(records[3].pose - records[3].true_pose)) > 1e-3
+    assert np.max(np.abs(records[0].slip_speeds)) == 0.0
 
 
 def test_batch_run_records_refuses_a_record_it_cannot_split(scenario_file):
@@ -166,22 +227,26 @@ def test_batch_run_records_refuses_a_record_it_cannot_split(scenario_file):
     record = run_batch(params, scenario, traces=True)
     with pytest.raises(ValueError, match=r'one entry per robot of the batch \(2\), got 1'):
         engine.batch_run_records(record, params[:1])
-    slipping = engine.variant_params(_base(), (('plant.model', 'traction'),))
-    with pytest.raises(ValueError, match="plant.model 'traction': the batch records no slip"):
-        engine.batch_run_records(record, [params[0], slipping])
+
+
+#: A design the single controller refuses too (an overflow in the SISO design, which is
+#: designed in either mode): what is left for the batch to refuse.
+REFUSED_DESIGN = ('controller.siso.damping', 1e308)
 
 
 @pytest.mark.parametrize('overrides, reason', [
     ({}, ''),
     ({'controller.traction_limit': True}, ''),
     ({'controller.traction_allocation': True}, ''),
-    ({'plant.model': 'rigid_body'}, "plant.model 'rigid_body' is not batched yet"),
-    ({'plant.model': 'traction'}, "plant.model 'traction'"),
-    ({'motor.coulomb_friction': 0.001}, 'dry friction'),
+    ({'plant.model': 'rigid_body'}, ''),
+    ({'plant.model': 'traction'}, ''),
+    ({'plant.model': 'traction', 'motor.coulomb_friction': 0.001}, ''),
+    ({'motor.coulomb_friction': 0.001}, ''),
     ({'controller.feedforward_velocity_product': True}, ''),
+    (dict([REFUSED_DESIGN]), 'the siso design fails: OverflowError'),
 ])
 def test_batch_refusal_names_what_the_batch_does_not_take(overrides, reason):
-    """The batch's own reason, without its 'robot 0:'; '' for what it takes."""
+    """Every plant model is batched: only a design the controller refuses, without 'robot 0:'."""
     refusal = engine.batch_refusal(engine.variant_params(_base(), tuple(overrides.items())))
     if reason:
         assert reason in refusal and not refusal.startswith('robot 0')
@@ -190,24 +255,28 @@ def test_batch_refusal_names_what_the_batch_does_not_take(overrides, reason):
 
 
 def test_a_refused_variant_falls_back_to_the_single_engine(scenario_file):
-    """Dry friction is not batched: those variants run single (exactly), the rest batched."""
+    """A refused design runs single (and fails there with its reason); the rest batched."""
     scenarios = {'short': load_scenario_file(scenario_file)}
-    frictions = (0.0, 0.002, 0.0, 0.004)
-    tasks = [((('motor.coulomb_friction', value), ('robot.mass', 2.0 + k)), 'short')
-             for k, value in enumerate(frictions)]
+    dampings = (1.0, REFUSED_DESIGN[1], 0.8, REFUSED_DESIGN[1])
+    tasks = [((('controller.siso.damping', value), ('robot.mass', 2.0 + k)), 'short')
+             for k, value in enumerate(dampings)]
     outcomes = engine.evaluate(_base(), scenarios, tasks, jobs=1, engine='batch')
     assert [outcome.engine for outcome in outcomes] == ['batch', 'single', 'batch', 'single']
-    assert 'dry friction' in outcomes[1].fallback and outcomes[0].fallback == ''
+    assert outcomes[1].fallback.startswith('the siso design fails: OverflowError')
+    assert outcomes[0].fallback == ''
     for (overrides, _), outcome in zip(tasks, outcomes):
         params = engine.variant_params(_base(), overrides)
-        report = analyse(run_lockstep(params, scenarios['short']), scenarios['short'])
         if outcome.engine == 'single':
-            assert outcome.report == report                 # the single engine: exactly
+            with pytest.raises(ValueError) as refused:
+                run_lockstep(params, scenarios['short'])
+            assert outcome.error == f'ValueError: {refused.value}' and outcome.report is None
         else:
+            report = analyse(run_lockstep(params, scenarios['short']), scenarios['short'])
+            assert outcome.error == ''
             assert_allclose(outcome.report.rms_error, report.rms_error, rtol=RELATIVE)
     note = engine.engine_note(outcomes, 'variants')
     assert note.startswith('2 of 4 variants on the batched core, 2 on the single-robot '
-                           'engine (2: dry friction')
+                           'engine (2: the siso design fails')
 
 
 def test_a_failed_batch_run_leaves_each_variant_to_single(monkeypatch, scenario_file):
@@ -226,7 +295,7 @@ def test_a_failed_batch_run_leaves_each_variant_to_single(monkeypatch, scenario_
         [(0, 'the batch run failed (overflow)'), (1, 'the batch run failed (overflow)')]
 
 
-def test_the_plan_groups_by_scenario_and_rates_and_cuts_equal_batches():
+def test_the_plan_groups_by_scenario_plant_and_rates_and_cuts_equal_batches():
     """Groups in task order; equal batches under batch_size; auto leaves small groups single."""
     scenarios = {'short': Scenario('short', (0.0,), ((1.0, 0.0, 0.0),), 0.5),
                  'long': Scenario('long', (0.0,), ((1.0, 0.0, 0.0),), 10.0)}
@@ -235,19 +304,25 @@ def test_the_plan_groups_by_scenario_and_rates_and_cuts_equal_batches():
     tasks += [((), 'long')] * 200
     tasks += [((('motor.gear_ratio', -1.0),), 'short')]
     tasks += [((('plant.model', 'traction'),), 'short')] * 10
+    tasks += [((('motor.coulomb_friction', 0.001),), 'short')] * 8
     batches, single = engine.batch_plan(_base(), scenarios, tasks, 'auto')
     # 0.5 s at 1 kHz: 128 robots a batch at most, 300 in 3 equal batches; 10 s: the traces'
-    # budget, 256 MiB / (2 x 10 000 steps x (8 x 25 + 1) B), gives 66; 200 in 4 of 50.
+    # budget, 256 MiB / (2 x 10 000 steps x (8 x 39 + 1) B), gives 42; 200 in 5 of 40.
     assert engine.batch_size(500, 4) == engine.MAX_BATCH == 128
-    assert engine.batch_size(10000, 4) == 66
-    assert [len(batch) for batch in batches] == [100, 100, 100] + [50] * 4
+    assert engine.batch_size(10000, 4) == 42
+    assert [len(batch) for batch in batches] == [100, 100, 100] + [40] * 5 + [8]
     assert [index for index, _ in batches[0]] == list(range(100))
+    # Dry friction is a group of its own (the general integrator), after the traction ones.
+    assert [index for index, _ in batches[-1]] == list(range(514, 522))
     assert [index for index, _, _ in single] == [300, 301, 302, 503] + list(range(504, 514))
-    assert 'too few to batch (3 of one scenario and rates, fewer than 8)' in single[0][2]
+    assert 'too few to batch (3 of one scenario, plant and rates, fewer than 8)' in single[0][2]
     assert single[3][2].startswith('invalid (') and 'gear_ratio' in single[3][2]
-    assert single[4][2] == "plant.model 'traction': the batch records no slip or true pose yet"
+    assert single[4][2] == ('too few to batch (10 of one scenario, plant and rates, fewer '
+                            f'than {engine.MIN_TRACTION_BATCH})')
     batches, single = engine.batch_plan(_base(), scenarios, tasks, 'batch')
-    assert [len(batch) for batch in batches] == [100, 100, 100, 3] + [50] * 4
+    assert [len(batch) for batch in batches] == [100, 100, 100, 3] + [40] * 5 + [10, 8]
+    assert [index for index, _ in batches[-2]] == list(range(504, 514))
+    assert [index for index, _, _ in single] == [503]
     batches, single = engine.batch_plan(_base(), scenarios, tasks, 'single')
     assert batches == [] and len(single) == len(tasks)
     with pytest.raises(ValueError, match="engine must be one of auto, batch, single, got 'x'"):
@@ -318,18 +393,21 @@ def test_the_batched_sweep_does_not_depend_on_jobs(sweeps):
 
 
 def test_the_sweep_says_which_variants_ran_single(scenario_file, tmp_path):
-    """Dry friction is not batched: every variant runs single, said once, with the reason."""
+    """A design the batch refuses runs single: said once with the reason, then its failure."""
     out = str(tmp_path / 'fallback.csv')
     code, stdout, stderr = _sweep(['--config', REPORT_CONFIG, '--param',
-                                   'motor.coulomb_friction=0.001:0.002', '--points', '2',
-                                   '--scenario', scenario_file, '--out', out, '--engine',
-                                   'batch', '--quiet'])
+                                   f'controller.siso.damping=1:{REFUSED_DESIGN[1]:g}',
+                                   '--points', '2', '--scenario', scenario_file, '--out', out,
+                                   '--engine', 'batch', '--quiet'])
     assert code == 0, stderr
-    assert stderr.startswith('ssl_omni sweep: 0 of 2 variants on the batched core, 2 on the '
-                             'single-robot engine (2: ') and stderr.count('\n') == 1, stderr
-    assert 'dry friction' in stderr
+    lines = stderr.splitlines()
+    assert len(lines) == 2, stderr
+    assert lines[0].startswith('ssl_omni sweep: 1 of 2 variants on the batched core, 1 on the '
+                               'single-robot engine (1: the siso design fails: OverflowError')
+    assert lines[1].startswith('ssl_omni sweep: variant controller.siso.damping=1e+308 '
+                               'failed: ValueError: the siso design fails')
     header, rows = _rows(out)
-    assert len(rows) == 2 and all(row[-1] == '' for row in rows)
+    assert len(rows) == 2 and rows[0][-1] == '' and 'siso design fails' in rows[1][-1]
 
 
 def test_a_bad_engine_exits_2_with_one_line(scenario_file, capsys, monkeypatch):

@@ -109,7 +109,7 @@ def add_parser(commands) -> argparse.ArgumentParser:
     parser.add_argument('--engine', choices=ENGINES, default='auto',
                         help='closed loops on the batched core (batch; auto: not for fewer '
                              'than a few runs of a scenario) or one at a time (single); runs '
-                             'the batch refuses (the default rigid_body plant) run single, '
+                             'the batch refuses (a design the controller refuses) run single, '
                              'said on stderr (default auto)')
     parser.add_argument('--quiet', action='store_true', help='no progress bar')
     parser.set_defaults(handler=run_compare_command)

@@ -14,20 +14,24 @@ optionally the envelope of :mod:`ssl_omni_control.model.envelope`
 Two engines run the closed loops (``engine`` of :func:`evaluate`, :data:`ENGINES`):
 
 - ``single``: each task alone, :func:`~ssl_omni_sim.studies.lockstep.run_lockstep`;
-- ``batch``: the tasks of one scenario that share a wheel count, plant and control rate
-  (what :class:`~ssl_omni_sim.batch.plant.BatchPlant` needs in common) go in batches of up to
-  :data:`MAX_BATCH` robots through :func:`~ssl_omni_sim.batch.lockstep.run_batch` with its
-  traces, and each robot's traces become the :class:`RunRecord` that ``analyse`` reads
+- ``batch``: the tasks of one scenario that share a wheel count, plant and control rate and
+  a plant integrator (what :class:`~ssl_omni_sim.batch.plant.BatchPlant` needs in common, and
+  what it steps alike: :func:`batch_group`) go in batches of up to :data:`MAX_BATCH` robots
+  through :func:`~ssl_omni_sim.batch.lockstep.run_batch` with its traces, and each robot's
+  traces, slip speeds and true pose too, become the :class:`RunRecord` that ``analyse`` reads
   (:func:`batch_run_records`): the same report, the same figures. A variant the batch refuses
-  (:class:`~ssl_omni_sim.batch.plant.BatchError`: a plant, friction or controller feature not
-  batched yet) runs on the single engine, and its :class:`Outcome` says why
+  (:class:`~ssl_omni_sim.batch.plant.BatchError`: today only a controller design the single
+  controller refuses too) runs on the single engine, and its :class:`Outcome` says why
   (:func:`engine_note`);
-- ``auto`` (the default): ``batch``, but groups of fewer than :data:`MIN_BATCH` variants run
-  on the single engine, which is faster for them.
+- ``auto`` (the default): ``batch``, but groups of fewer than :data:`MIN_BATCH` variants
+  (:data:`MIN_TRACTION_BATCH` on ``traction`` plants) run on the single engine, which is
+  faster for them.
 
-The batch integrates the ``seed`` plant with the same exact ZOH as the single plant (pinned
-within 1e-9 by ``test/test_batch.py``), so the two engines' figures agree to round-off
-(``test/test_engine_batch.py``).
+The batch integrates every plant model as the single plant does (``seed`` with the same
+exact ZOH, dry friction and ``rigid_body`` with the same Lawson RK4, ``traction`` with the
+same ROS2 step and adaptive sub-steps; pinned within 1e-9 by ``test/test_batch.py``,
+``test_batch_general.py`` and ``test_batch_traction.py``), so the two engines' figures agree
+to round-off, the floor's too (``test/test_engine_batch.py``).
 
 Runs are spread over worker processes, chunks of tasks (or one batch) at a time. The workers
 fork from a server that imports this module (numpy, scipy, the model, controller and plant;
@@ -46,6 +50,7 @@ import sys
 from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
+from ssl_omni_control.model.dynamics import coulomb_torque
 from ssl_omni_control.model.envelope import compute_envelope
 from ssl_omni_control.model.schema import ConfigError, OmniParams
 from ssl_omni_sim.batch.controller import BatchController
@@ -80,9 +85,15 @@ BATCH_TRACE_BUDGET = 256 * 2 ** 20
 #: runs about 5 x slower in a batch than in run_lockstep, 16 about 2 x faster, 128 about 11 x
 #: (a 4.5 s scenario at 1 kHz, 2 cores, 2026-12-22).
 MIN_BATCH = 8
-#: Plants without slip: their single runs record zero slip and the odometry as the truth,
-#: what :func:`batch_run_records` gives a batch robot (the batch records no slip).
-NO_SLIP_PLANTS = ('seed', 'rigid_body')
+#: The same for ``traction`` plants, whose batch step costs more and whose robots each build
+#: their contact rates: 8 robots took 0.8-1.8 x the single engine's time, 16 0.5-0.8 x, 64
+#: 0.25-0.33 x (1 s scenario at 1 kHz, floor.mu 0.3 and 0.8, set-up included, 2 busy cores,
+#: 2026-12-22).
+MIN_TRACTION_BATCH = 16
+#: The traces of a run that become a robot's :class:`RunRecord` (:func:`batch_run_records`).
+RECORD_TRACES = ('command', 'reference', 'twist', 'pose', 'currents', 'applied_currents',
+                 'wheel_speeds', 'saturated', 'null_space_speed', 'slip_speeds', 'true_twist',
+                 'true_pose')
 
 #: Closed-loop figures of a run: (column, description); the column ends with its unit.
 CLOSED_LOOP_COLUMNS = (
@@ -348,22 +359,32 @@ def batch_refusal(params: OmniParams) -> str:
     Return why the batch cannot run ``params`` ('' if it can).
 
     The batch's own checks decide (a plant and a controller of one robot are built), so a
-    feature the batch learns is used as soon as it is there. A plant with slip needs the
-    batch to record slip and the true pose, which it does not yet.
+    feature the batch learns is used as soon as it is there. Every plant model and every
+    controller option is batched: what is left is a design the single controller refuses
+    too (then the single engine reports that variant's error).
     """
     try:
         BatchPlant([params])
         BatchController([params])
     except BatchError as error:
         return str(error).removeprefix('robot 0: ')
-    return _slip_refusal(params)
+    return ''
 
 
-def _slip_refusal(params: OmniParams) -> str:
-    """Return why :func:`batch_run_records` cannot give ``params``' slip ('' if it can)."""
-    if params.plant.model in NO_SLIP_PLANTS:
-        return ''
-    return f'plant.model {params.plant.model!r}: the batch records no slip or true pose yet'
+def batch_group(params: OmniParams) -> Tuple[str, bool, int, float, float]:
+    """
+    Return what the robots of one batch share: plant integrator, wheel count and rates.
+
+    ``(plant.model, dry friction, wheel count, plant.rate_hz, controller.rate_hz)``.
+    :class:`~ssl_omni_sim.batch.plant.BatchPlant` needs the count and the plant rate in
+    common and steps a batch with any ``rigid_body`` or dry-friction robot on the general
+    integrator and its ``traction`` robots as a batch of their own, so robots of one model
+    and friction go together: a ``seed`` robot keeps its exact step, and a batch has no
+    ``traction`` part of a few robots (whose cost is per step, not per robot).
+    """
+    dry = coulomb_torque(params.motor, params.wheel) > 0.0
+    return (params.plant.model, bool(dry), params.robot.wheel_count, params.plant.rate_hz,
+            params.controller.rate_hz)
 
 
 def batch_run_records(record: BatchRecord, params: Sequence[OmniParams]) -> List[RunRecord]:
@@ -371,15 +392,14 @@ def batch_run_records(record: BatchRecord, params: Sequence[OmniParams]) -> List
     Return each robot's :class:`RunRecord` of a batch run with ``traces=True``.
 
     The traces (steps, N, ...) of robot ``i`` become the arrays (steps, ...) of
-    :func:`~ssl_omni_sim.studies.lockstep.run_lockstep`'s record; the slip is zero and the
-    true twist and pose are the odometry's, as on the single plants of
-    :data:`NO_SLIP_PLANTS` (the only ones this is for).
+    :func:`~ssl_omni_sim.studies.lockstep.run_lockstep`'s record: the odometry's twist and
+    pose, and the floor's slip speeds and the true twist and pose (zero slip and the
+    odometry itself on the no-slip models, as on the single plants).
 
     Raises
     ------
     ValueError
-        For a record without traces, ``params`` of another length than the batch, or a
-        plant not in :data:`NO_SLIP_PLANTS`.
+        For a record without traces, or ``params`` of another length than the batch.
 
     """
     traces = record.traces
@@ -388,15 +408,9 @@ def batch_run_records(record: BatchRecord, params: Sequence[OmniParams]) -> List
     if len(params) != len(record.modes):
         raise ValueError(f'params must have one entry per robot of the batch '
                          f'({len(record.modes)}), got {len(params)}')
-    for robot in params:
-        if _slip_refusal(robot):
-            raise ValueError(_slip_refusal(robot))
     records = []
     for index, robot in enumerate(params):
-        trace = {name: traces[name][:, index] for name in ('command', 'reference', 'twist',
-                                                           'pose', 'currents',
-                                                           'applied_currents', 'wheel_speeds',
-                                                           'saturated', 'null_space_speed')}
+        trace = {name: traces[name][:, index] for name in RECORD_TRACES}
         records.append(RunRecord(
             scenario=record.scenario, mode=record.modes[index], period=record.period,
             time=traces['time'], command=trace['command'], reference=trace['reference'],
@@ -406,9 +420,9 @@ def batch_run_records(record: BatchRecord, params: Sequence[OmniParams]) -> List
             null_space_speed=trace['null_space_speed'],
             copper_loss=float(record.copper_loss[index]),
             electrical_energy=float(record.electrical_energy[index]),
-            max_current=robot.motor.max_current,
-            slip_speeds=np.zeros_like(trace['wheel_speeds']), true_twist=trace['twist'],
-            true_pose=trace['pose'], slip_velocity=robot.floor.slip_velocity))
+            max_current=robot.motor.max_current, slip_speeds=trace['slip_speeds'],
+            true_twist=trace['true_twist'], true_pose=trace['true_pose'],
+            slip_velocity=robot.floor.slip_velocity))
     return records
 
 
@@ -490,10 +504,12 @@ def batch_size(steps: int, wheel_count: int) -> int:
     """
     Return the most robots of one batch: :data:`MAX_BATCH`, fewer for long scenarios.
 
-    Each robot keeps ``steps`` rows of 4 x 3 + 3 n + 1 numbers and a flag as traces; the
-    batch stays within :data:`BATCH_TRACE_BUDGET`.
+    Each robot keeps ``steps`` rows of 6 x 3 + 5 n + 1 numbers and a flag as traces (the
+    command, reference, twist, pose, true twist and true pose; currents, applied currents,
+    wheel speeds, slip speeds and normal loads; the null-space speed); the batch stays within
+    :data:`BATCH_TRACE_BUDGET`.
     """
-    per_robot = 2 * max(steps, 1) * (8 * (12 + 3 * wheel_count + 1) + 1)
+    per_robot = 2 * max(steps, 1) * (8 * (18 + 5 * wheel_count + 1) + 1)
     return max(1, min(MAX_BATCH, BATCH_TRACE_BUDGET // per_robot))
 
 
@@ -503,11 +519,12 @@ def batch_plan(base: Mapping[str, Any], scenarios: Mapping[str, Scenario],
     """
     Return the batches of ``tasks`` and the tasks for the single engine (see the module).
 
-    Tasks of one scenario, wheel count, plant and control rate form a group, in the order of
-    ``tasks``; a group is cut into equal batches of at most :func:`batch_size` robots. The
-    batches depend on the tasks alone. A task whose configuration is invalid or whose plant
-    slips (not in :data:`NO_SLIP_PLANTS`), and with ``auto`` every task of a group under
-    :data:`MIN_BATCH`, goes to the single engine with the reason.
+    Tasks of one scenario and :func:`batch_group` (plant model and dry friction, wheel count,
+    plant and control rate) form a group, in the order of ``tasks``; a group is cut into
+    equal batches of at most :func:`batch_size` robots. The batches depend on the tasks
+    alone. A task whose configuration is invalid, and with ``auto`` every task of a group
+    under :data:`MIN_BATCH` (:data:`MIN_TRACTION_BATCH`), goes to the single engine with the
+    reason.
 
     Raises
     ------
@@ -528,16 +545,13 @@ def batch_plan(base: Mapping[str, Any], scenarios: Mapping[str, Scenario],
         except ValueError as error:
             single.append((index, task, f'invalid ({error})'))
             continue
-        if _slip_refusal(params):
-            single.append((index, task, _slip_refusal(params)))
-            continue
-        group = (key, params.robot.wheel_count, params.plant.rate_hz, params.controller.rate_hz)
-        groups.setdefault(group, []).append((index, task))
+        groups.setdefault((key, *batch_group(params)), []).append((index, task))
     batches = []
-    for (key, wheel_count, _, control_rate), members in groups.items():
-        if engine == 'auto' and len(members) < MIN_BATCH:
-            single += [(index, task, f'too few to batch ({len(members)} of one scenario and '
-                        f'rates, fewer than {MIN_BATCH})') for index, task in members]
+    for (key, model, _, wheel_count, _, control_rate), members in groups.items():
+        least = MIN_TRACTION_BATCH if model == 'traction' else MIN_BATCH
+        if engine == 'auto' and len(members) < least:
+            single += [(index, task, f'too few to batch ({len(members)} of one scenario, '
+                        f'plant and rates, fewer than {least})') for index, task in members]
             continue
         steps = int(round(scenarios[key].duration * control_rate))
         count = math.ceil(len(members) / batch_size(steps, wheel_count))
