@@ -6,7 +6,8 @@ over scenarios; toy tails where the mean and the p99 disagree; the empirical CDF
 the worst sample's params file rerun by the single-robot runner; a parameter the ``seed``
 plant and the controller never read gives identical figures for every sample; a mass scale
 gives the ordering eq. (21) predicts; the published Wilson interval of 50/100; the batch figures of
-one sample against its single-robot run.
+one sample against its single-robot run, the floor's slip figures of sampled ``traction`` robots
+too (and exactly zero on the no-slip ``seed`` plant).
 """
 
 import json
@@ -23,10 +24,11 @@ from ssl_omni_sim.studies.config import load_config
 from ssl_omni_sim.studies.engine import run_figures
 from ssl_omni_sim.studies.lockstep import run_lockstep
 from ssl_omni_sim.studies.montecarlo import (choose_chunk, CONTROLLERS, draw_samples,
-                                             FIGURE_NAMES, over_scenarios, paired,
-                                             parse_variation, recommend, run_study,
-                                             sample_params, statistics, summary,
-                                             TAIL_TIE, wilson_interval, with_overrides)
+                                             FIGURE_NAMES, format_summary, over_scenarios,
+                                             paired, parse_variation, recommend, run_study,
+                                             sample_params, SLIP_FIGURES, statistics,
+                                             summary, TAIL_TIE, wilson_interval,
+                                             with_overrides)
 from ssl_omni_sim.studies.plots import empirical_cdf, montecarlo_figure
 from ssl_omni_sim.studies.report import analyse
 from ssl_omni_sim.studies.scenarios import get_scenario, Scenario
@@ -34,6 +36,10 @@ from ssl_omni_sim.studies.scenarios import get_scenario, Scenario
 CONFIG = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'config',
                       'itandroids_ss.yaml')
 OVERRIDES = {'controller.traction_limit': False}
+#: The traction plant, the reference without the floor's limit: on mu 0.2-0.6 the wheels slide.
+TRACTION = {**OVERRIDES, 'plant.model': 'traction'}
+#: Half a second: a forward step then a spin, each beyond what mu 0.2-0.6 carries.
+SLIP_SCENARIO = Scenario('slip', (0.0, 0.25), ((1.5, 0.5, 0.0), (0.0, 0.0, 4.0)), 0.5)
 
 
 def _config():
@@ -87,6 +93,41 @@ def test_a_parameter_nothing_reads_gives_every_sample_the_same_figures():
     results = run_study(base, samples, ['lqr'], [get_scenario('step')])
     for name, values in results[('step', 'lqr')].items():
         assert np.all(values == values[0]), name
+    # No floor, no slip: the slip figures are zero, exactly, and the summary says so.
+    for name in SLIP_FIGURES:
+        assert np.all(results[('step', 'lqr')][name] == 0.0), name
+    document = summary(results, drawn, ['lqr'], [get_scenario('step')], 4, False)
+    assert document['controllers']['lqr']['peak_slip_mps']['worst'] == 0.0
+    assert 'no wheel slipped' in format_summary(document)
+    assert 'peak_slip_mps' not in format_summary(document)
+
+
+def _single_floor_figures(design, sample, scenario):
+    """Return the slip figures of analyse(run_lockstep) of one sample (the oracle)."""
+    report = analyse(run_lockstep(design, scenario, plant_params=sample), scenario)
+    return {'peak_slip_mps': max(report.peak_slip), 'rms_slip_mps': max(report.rms_slip),
+            'sliding_time_s': report.sliding_time, 'odom_drift_m': report.odom_drift,
+            'peak_odom_drift_m': report.peak_odom_drift,
+            'odom_heading_drift_rad': report.odom_heading_drift}
+
+
+def test_the_slip_figures_of_sampled_traction_robots_are_their_single_runs():
+    """floor.mu ~ U(0.2, 0.6) on traction: each sample's slip figures are analyse's, 1e-9."""
+    flat, base = load_config(CONFIG, TRACTION)
+    drawn = draw_samples([parse_variation('floor.mu=uniform_abs:0.2:0.6')], base, 5, seed=6)
+    samples = sample_params(flat, drawn, TRACTION)
+    results = run_study(base, samples, ['lqr'], [SLIP_SCENARIO])[('slip', 'lqr')]
+    design = with_overrides(base, CONTROLLERS['lqr'])
+    for index, sample in enumerate(samples):
+        oracle = _single_floor_figures(design, sample, SLIP_SCENARIO)
+        for name in SLIP_FIGURES:
+            assert_allclose(results[name][index], oracle[name], rtol=1e-9, atol=1e-12,
+                            err_msg=f'sample {index} {name}')
+    # Not zeros: every robot slid and drifted; the most slippery floor slid the longest.
+    assert np.all(results['peak_slip_mps'] > 0.1) and np.all(results['odom_drift_m'] > 1e-3)
+    slippery = np.argmin(drawn['floor.mu'])
+    assert results['sliding_time_s'][slippery] == np.max(results['sliding_time_s']) > 0.05
+    assert len(set(results['odom_drift_m'])) == len(samples)
 
 
 def test_the_mass_orders_the_currents_as_eq_21_predicts():
@@ -188,6 +229,47 @@ def test_the_command_writes_the_csv_and_the_json_summary(tmp_path, capsys):
     assert len(lines) == 1 + 3 * 2
     masses = {line.split(',')[3] for line in lines[1:]}
     assert len(masses) == 3          # the same three robots for both controllers
+
+
+def test_the_command_gives_the_floors_figures_on_a_traction_plant(tmp_path, capsys,
+                                                                  monkeypatch):
+    """Traction on mu 0.2-0.6: slip columns in the CSV, their tails in the JSON, CDF panels."""
+    config = tmp_path / 'traction.yaml'
+    with open(CONFIG, encoding='utf-8') as stream:
+        config.write_text(stream.read() + '    plant:\n      model: traction\n'
+                          '    controller:\n      traction_limit: false\n', encoding='utf-8')
+    scenario = tmp_path / 'slip.yaml'
+    scenario.write_text('duration: 0.5\nsegments:\n  - {t: 0.0, twist: [1.5, 0.5, 0.0]}\n'
+                        '  - {t: 0.25, twist: [0.0, 0.0, 4.0]}\n', encoding='utf-8')
+    labels = []
+
+    def keep_labels(path, *, title, panels, worst):
+        labels.extend(label for label, _ in panels)
+
+    monkeypatch.setattr('ssl_omni_sim.studies.plots.plot_montecarlo', keep_labels)
+    out = tmp_path / 'mc.csv'
+    code = main(['montecarlo', '--config', str(config), '--samples', '3', '--vary',
+                 'floor.mu=uniform_abs:0.2:0.6', '--modes', 'lqr', '--scenarios', str(scenario),
+                 '--out', str(out), '--plot', str(tmp_path / 'mc.png'), '--json'])
+    assert code == 0
+    document = json.loads(capsys.readouterr().out)
+    header, *rows = [line.split(',') for line in out.read_text().splitlines()]
+    assert set(SLIP_FIGURES) <= set(header) and len(rows) == 3
+    column = {name: np.array([float(row[header.index(name)]) for row in rows])
+              for name in SLIP_FIGURES}
+    assert np.all(column['peak_slip_mps'] > 0.1) and np.all(column['sliding_time_s'] > 0.0)
+    for name in SLIP_FIGURES:
+        stats = document['controllers']['lqr'][name]
+        assert stats['median'] <= stats['p90'] <= stats['p99'] <= stats['worst']
+        assert stats['worst'] == np.max(column[name]), name
+        assert 'floor.mu' in stats['worst_sample']
+    assert 'not_available' not in document
+    assert len(labels) == 8 and labels[-3:] == [
+        'peak slip speed, worst wheel [m/s]', 'time any wheel slid [s]',
+        'final odometry drift from the true position [m]']
+    text = format_summary(document)
+    assert 'peak_slip_mps' in text and 'sliding_time_s' in text and 'no wheel slipped' not in text
+    assert "reference without the floor's traction limit" in text
 
 
 def _chunked_and_whole(jobs):
@@ -294,7 +376,11 @@ def test_the_summary_has_the_shape_of_the_issue():
     assert document['recommendation']['controller'] == 'm'
     assert set(document['by_scenario']) == {'a', 'b'}
     assert document['by_scenario']['a']['controllers']['n']['rms_error_mps']['worst'] == 0.8
-    assert 'slip' in document['not_available']
+    # The floor's figures have the same statistics (the batch records them): none is missing.
+    assert 'not_available' not in document
+    slip = document['controllers']['m']['sliding_time_s']
+    assert slip['worst'] == 0.4 + 0.2 and slip['worst_sample']['index'] == 1   # times add up
+    assert document['controllers']['m']['peak_slip_mps']['worst'] == 0.4       # peaks: max
 
 
 def test_the_controllers_are_those_of_the_validated_configuration():

@@ -5,7 +5,8 @@ Every ``--vary NAME=DIST`` of :mod:`ssl_omni_sim.studies.montecarlo` is checked,
 sample validated, before any run; the runs are batches of
 :func:`~ssl_omni_sim.batch.lockstep.run_batch`, in this process, on ``--jobs`` local worker
 processes or on the Dask cluster of ``--scheduler``: the numbers are the same. One CSV row per
-(sample, scenario, mode) in ``--out``; the CDFs in ``--plot``; a params file per controller
+(sample, scenario, mode) in ``--out`` (the floor's slip figures too); the CDFs in ``--plot``
+(the slip's where a wheel slipped); a params file per controller
 that reruns its worst sample with ``ssl_omni run`` in ``--worst-dir``; the summary on
 standard output (``--json``: one object).
 """
@@ -23,7 +24,8 @@ from ssl_omni_sim.studies.montecarlo import (configured_value, CONTROLLERS, csv_
                                              DEFAULT_RETRIES, draw_samples, format_summary,
                                              over_scenarios, PAIRED_FIGURE, parse_variation,
                                              run_study, sample_params, SHOWN_FIGURES,
-                                             summary, TAIL, worst_config)
+                                             SHOWN_SLIP_FIGURES, slipped, summary, TAIL,
+                                             worst_config)
 from ssl_omni_sim.studies.scenarios import get_scenario, require_control_steps
 
 DEFAULT_MODES = ('lqr', 'siso')
@@ -34,6 +36,9 @@ PLOT_LABELS = {
     'saturated_time_s': 'time saturated [s]',
     'electrical_energy_J': 'electrical energy [J]',
     'copper_loss_J': 'copper loss [J]',
+    'peak_slip_mps': 'peak slip speed, worst wheel [m/s]',
+    'sliding_time_s': 'time any wheel slid [s]',
+    'odom_drift_m': 'final odometry drift from the true position [m]',
 }
 
 
@@ -140,8 +145,10 @@ def _plot(arguments, results, scenarios, base, document) -> None:
     from ssl_omni_sim.studies.plots import plot_montecarlo
 
     combined = {mode: over_scenarios(results, mode, scenarios) for mode in arguments.modes}
+    # The floor's panels only where a wheel slipped (on the no-slip plants they are zeros).
+    shown = SHOWN_FIGURES + (SHOWN_SLIP_FIGURES if slipped(document['controllers']) else ())
     panels = [(PLOT_LABELS[name], {mode: combined[mode][name] for mode in arguments.modes})
-              for name in SHOWN_FIGURES if name in PLOT_LABELS]
+              for name in shown if name in PLOT_LABELS]
     worst = {}
     for mode in arguments.modes:
         sample = document['controllers'][mode][PAIRED_FIGURE]['worst_sample']

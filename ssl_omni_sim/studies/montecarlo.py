@@ -17,8 +17,10 @@ scenarios or chunking. Every controller (:data:`CONTROLLERS`) runs on the same s
 knows) and run on the sampled plant; with ``matched`` designed for each sample. The runs are
 :func:`~ssl_omni_sim.batch.lockstep.run_batch`, so the figures are those of
 :func:`~ssl_omni_sim.studies.report.analyse` for each robot, the floor's traction limit of
-the reference as the configuration sets it (``traction_limit`` in the summary). The batch has
-no traction plant yet, so there are no slip figures (:data:`NOT_AVAILABLE`).
+the reference as the configuration sets it (``traction_limit`` in the summary). The floor's
+figures are the batch record's slip figures (peak and RMS slip speed, the time any wheel slid,
+the wheel odometry's drift from the true pose): non-zero on ``plant.model: traction``, zero
+on the no-slip plants (:data:`SLIP_FIGURES`).
 
 A robot's figure over the scenario set (:func:`over_scenarios`) is the duration-weighted RMS
 of its RMS figures, the largest of its peaks and the sum of its energies and saturated times.
@@ -44,7 +46,7 @@ from ssl_omni_sim.batch.lockstep import run_batch
 from ssl_omni_sim.batch.plant import BatchError
 from ssl_omni_sim.studies.config import params_from_flat, STUDY_SCHEMA
 from ssl_omni_sim.studies.engine import one_blas_thread
-from ssl_omni_sim.studies.report import commanded_path_points
+from ssl_omni_sim.studies.report import commanded_path_points, ROUND_OFF_SLIP
 from ssl_omni_sim.studies.scenarios import Scenario
 import yaml
 
@@ -85,6 +87,12 @@ FIGURES = (
     ('saturated_time_s', 'time saturated', 'sum'),
     ('null_space_rms_radps', 'RMS null-space speed |P w|', 'rms'),
     ('final_position_error_m', 'final position error against the commanded path', 'max'),
+    ('peak_slip_mps', 'peak slip speed |s_i|, worst wheel', 'max'),
+    ('rms_slip_mps', 'RMS slip speed, worst wheel', 'rms'),
+    ('sliding_time_s', 'time any wheel slid (|s_i| > 5 floor.slip_velocity)', 'sum'),
+    ('odom_drift_m', 'final wheel odometry drift from the true position', 'max'),
+    ('peak_odom_drift_m', 'peak wheel odometry drift from the true position', 'max'),
+    ('odom_heading_drift_rad', 'final wheel odometry heading drift', 'max'),
 )
 FIGURE_NAMES = tuple(name for name, _, _ in FIGURES)
 #: The figure the paired comparison and the recommendation are argued on.
@@ -93,12 +101,14 @@ PAIRED_FIGURE = 'rms_error_mps'
 #: even (then the lower p99 peak current decides: the same tracking for less motor stress).
 TAIL = 'p99'
 TAIL_TIE = 0.02
-#: The figures of the issue the batch cannot give yet, and why.
-NOT_AVAILABLE = {'slip': 'the batch plant has no traction model yet '
-                         '(ssl_omni_sim.batch.plant refuses plant.model traction)'}
 #: The figures of the text summary and of the plot.
 SHOWN_FIGURES = ('rms_error_mps', 'peak_current_A', 'saturated_time_s', 'electrical_energy_J',
                  'copper_loss_J', 'final_position_error_m')
+#: The floor's figures (zero on the no-slip plants): the summary and the plot show those of
+#: :data:`SHOWN_SLIP_FIGURES` when a robot slipped (:func:`slipped`).
+SLIP_FIGURES = ('peak_slip_mps', 'rms_slip_mps', 'sliding_time_s', 'odom_drift_m',
+                'peak_odom_drift_m', 'odom_heading_drift_rad')
+SHOWN_SLIP_FIGURES = ('peak_slip_mps', 'sliding_time_s', 'odom_drift_m')
 #: Two-sided 95 % quantile of the standard normal.
 Z95 = 1.959963984540054
 
@@ -252,6 +262,11 @@ def _figures(record, scenario: Scenario, plants: Sequence[OmniParams]) -> Dict[s
         'null_space_rms_radps': record.null_space_rms,
         'final_position_error_m': np.hypot(record.final_pose[:, 0] - target[0],
                                            record.final_pose[:, 1] - target[1]),
+        'peak_slip_mps': record.peak_slip.max(axis=1),
+        'rms_slip_mps': record.rms_slip.max(axis=1),
+        'sliding_time_s': record.sliding_time, 'odom_drift_m': record.odom_drift,
+        'peak_odom_drift_m': record.peak_odom_drift,
+        'odom_heading_drift_rad': record.odom_heading_drift,
         'duration_s': np.full(len(plants), duration),
     }
 
@@ -604,8 +619,7 @@ def summary(results, drawn: Mapping[str, np.ndarray], modes: Sequence[str],
                                    for name in FIGURE_NAMES} for mode in modes},
             'paired': _paired_tests(alone, modes)}
     return {'samples': samples, 'scenarios': [scenario.name for scenario in scenarios],
-            'design': 'matched' if matched else 'nominal',
-            'not_available': dict(NOT_AVAILABLE), 'paired_figure': PAIRED_FIGURE,
+            'design': 'matched' if matched else 'nominal', 'paired_figure': PAIRED_FIGURE,
             'controllers': controllers, 'paired': _paired_tests(combined, modes),
             'recommendation': recommend(controllers, samples), 'by_scenario': by_scenario}
 
@@ -655,14 +669,30 @@ def _nested(flat: Mapping[str, Any]) -> Dict[str, Any]:
     return tree
 
 
+def slipped(controllers: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> bool:
+    """
+    Return whether any robot of the summary's ``controllers`` slipped or its odometry drifted.
+
+    Beyond the report's round-off (:data:`~ssl_omni_sim.studies.report.ROUND_OFF_SLIP`): on
+    the no-slip plants every slip figure is zero and the summary and plot leave them out.
+    """
+    return any(figures[name]['worst'] > ROUND_OFF_SLIP for figures in controllers.values()
+               for name in ('peak_slip_mps', 'peak_odom_drift_m'))
+
+
 def format_summary(document: Mapping[str, Any]) -> str:
     """Return the summary as text: the tails per controller, the paired tests, the choice."""
+    limit = document.get('traction_limit')
+    reference = '' if limit is None else \
+        f"; reference {'with' if limit else 'without'} the floor's traction limit"
+    slip = slipped(document['controllers'])
+    shown = SHOWN_FIGURES + (SHOWN_SLIP_FIGURES if slip else ())
     lines = [f"{document['samples']} sampled robots, controllers designed for the "
-             f"{document['design']} robot; reference without the floor's traction limit and "
-             'no slip figures (the batch has no traction model yet)',
+             f"{document['design']} robot{reference}"
+             + ('' if slip else '; no wheel slipped (the slip figures are zero)'),
              'over the scenario set (' + ', '.join(document['scenarios']) + '):']
     for mode, figures in document['controllers'].items():
-        lines += _format_tails(mode, figures)
+        lines += _format_tails(mode, figures, shown)
     for pair, test in document['paired'].items():
         lines.append(_format_pair(pair, test, 'the scenario set'))
     if len(document['scenarios']) > 1:
