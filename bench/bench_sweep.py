@@ -4,8 +4,8 @@ Speed of ``ssl_omni sweep``: 1000 variants of a 2-second scenario at 1 kHz, end 
 The command as a user runs it (config parsing, validation of every variant, the worker pool,
 the CSV) on a 40 x 25 grid of motor.gear_ratio and robot.inertia of the report's
 configuration (LQR, seed plant, 1 kHz), with ``--jobs`` every core, on the single-robot
-engine (``--engine single``: the report's configuration has the floor's traction limit,
-which the batch refuses). The baseline is ``--jobs 1`` on the first 50 gear ratios of one
+engine (``--engine single``, so the figure stays comparable with the sessions before the
+batch). The baseline is ``--jobs 1`` on the first 50 gear ratios of one
 inertia, scaled to the grid. The target: under a minute on 2 cores.
 
 Then the batched core (issue 13): a 20 x 10 grid (200 variants) of the same robot with
