@@ -87,7 +87,7 @@ def test_forward_currents_drive_forward(running):
     # it sees are whole steps apart, increasing.
     steps = np.diff([_stamp(msg.clock) for msg in peer.clock[-20:]]) / 1e-3
     assert_allclose(steps, np.round(steps), rtol=0, atol=1e-6)
-    assert min(steps) >= 1
+    assert min(np.round(steps)) >= 1
     state_time = _stamp(state.header.stamp)
     assert state_time * 1e3 == pytest.approx(round(state_time * 1e3), abs=1e-6)
     odom_stamps = [_stamp(msg.header.stamp) for msg in peer.odometry[-5:]]
@@ -140,7 +140,7 @@ def test_real_time_plant_never_runs_ahead_of_the_wall_clock():
     # Whole steps apart (a reader that lags skips some of the catch-up steps).
     steps = np.diff([_stamp(msg.clock) for msg in peer.clock[-20:]]) / 1e-3
     assert_allclose(steps, np.round(steps), rtol=0, atol=1e-6)
-    assert min(steps) >= 1
+    assert min(np.round(steps)) >= 1
     assert 0.0 < simulated <= elapsed + 1e-3
 
 
