@@ -305,6 +305,7 @@ class OmniPlant:
         self._gear_loss_fraction = 1.0 - motor.gear_efficiency
         self._twist_map = model.wheel_radius * np.array(model.M_pinv)   # r M⁺, (3, n)
         self._projector = np.array(model.null_projector)
+        self._speed_readout = np.vstack((self._twist_map, self._projector))
         self._noise_std = plant.encoder_noise_std
         self._timeout_steps = plant.command_timeout / self._period - 1e-9
         self._zeros = _read_only(np.zeros(n))
@@ -737,7 +738,7 @@ class OmniPlant:
         currents = _read_only(np.array(command))
         result: RosenbrockStep = self._rosenbrock.step(self._velocity, currents)
         energy = self._energy
-        for index, value in enumerate(result.integrals.tolist()):
+        for index, value in enumerate(result.integrals):
             energy[index] += value
         period = self._period
         self._velocity = velocity = result.velocity
@@ -745,19 +746,23 @@ class OmniPlant:
         speed_rows, twist_rows = self._speed_rows, self._twist_rows
         speeds = velocity[speed_rows]
         angle = result.travel[speed_rows]
+        travel = result.travel.tolist()
+        # [r M⁺; P] omega_w: the odometry's twist and the speeds outside range(M) (P2).
+        readout = self._speed_readout.dot(speeds)
+        odometry_twist = _read_only(readout[:3])
+        values = readout.tolist()
+        end_twist = tuple(values[:3])
+        null = math.sqrt(sum([value * value for value in values[3:]]))
         # One SE(2) arc per plant step for each pose, with the step's travel (as the exact
         # integrator's): the wheel odometry of the angles, the true pose of the body twist.
-        twist_map = self._twist_map
-        odometry_twist = twist_map.dot(speeds)
-        end_twist = tuple(odometry_twist.tolist())
-        forward, left, turn = twist_map.dot(angle).tolist()
+        forward, left, turn = self._twist_map.dot(angle).tolist()
         self._pose = se2.advance_pose(self._pose, forward, left, turn, self._twist, end_twist,
                                       period)
         self._twist = end_twist
         if twist_rows is not None:
             body = velocity[twist_rows]
             body_twist = tuple(body.tolist())
-            forward, left, turn = result.travel[twist_rows].tolist()
+            forward, left, turn = travel[twist_rows]
             self._true_pose = se2.advance_pose(self._true_pose, forward, left, turn,
                                                self._true_twist, body_twist, period)
             self._true_twist = body_twist
@@ -775,25 +780,25 @@ class OmniPlant:
         self._angles = angles = _read_only(self._angles + angle)
         self._step_index += 1
         self._located_steps += 1
-        mean_currents = _read_only(result.current_integral / period)
-        mean_voltages = _read_only(self._resistance * mean_currents
-                                   + (self._emf / period) * angle)
-        null_speeds = self._projector.dot(speeds)
-        slip, loads, lifted = floor
-        pose = _read_only(np.array(self._pose))
+        # The means over the step in floats: R j + K N theta' for the voltages.
+        means = [value / period for value in result.current_integral]
+        resistance, emf = self._resistance, self._emf / period
+        voltages = [resistance * mean + emf * step
+                    for mean, step in zip(means, travel[speed_rows])]
+        poses = _read_only(np.array((self._pose, self._true_pose)))
+        pose = poses[0]
         if twist_rows is not None:
-            true_twist, true_pose = body, _read_only(np.array(self._true_pose))
+            true_twist, true_pose = body, poses[1]
         else:
             true_twist, true_pose = odometry_twist, pose
-        energy = self._energy
-        odometry_twist.setflags(write=False)
+        slip, loads, lifted = floor
         return PlantSample(
             self._step_index * period, speeds,
             self._measure(speeds) if self._noise_std > 0.0 else speeds, angles, currents,
-            mean_currents, mean_voltages, _read_only(result.limited), odometry_twist, pose,
-            math.sqrt(null_speeds.dot(null_speeds)), tripped, result.switches, energy[0],
-            energy[1], energy[2], self._gear_loss_fraction * (energy[0] - energy[1]), kinetic,
-            slip, loads, lifted, true_twist, true_pose)
+            _read_only(np.array(means)), _read_only(np.array(voltages)),
+            _read_only(result.limited), odometry_twist, pose, null, tripped, result.switches,
+            energy[0], energy[1], energy[2], self._gear_loss_fraction * (energy[0] - energy[1]),
+            kinetic, slip, loads, lifted, true_twist, true_pose)
 
     def _effect_floor_state(self, velocity: np.ndarray) -> Tuple[np.ndarray, np.ndarray, int]:
         """Return (slip [m/s], loads [N], lifted) of ``traction`` at the velocity states."""

@@ -54,9 +54,9 @@ class Evaluation(NamedTuple):
 
     #: z' of the VELOCITY states, shape (v,).
     rate: np.ndarray
-    #: What the step integrates by quadrature, shape (i + n,): the rates of the integral
+    #: What the step integrates by quadrature, i + n floats: the rates of the integral
     #: blocks (the books' powers [W]), then the current the driver applies [A].
-    quadrature: np.ndarray
+    quadrature: List[float]
     #: Wheels voltage-saturated, shape (n,), bool.
     saturated: np.ndarray
     #: The sum's mode (one entry per modal effect).
@@ -128,7 +128,7 @@ class EffectRates:
         driver_mode = system.effect_mode(driver, mode)
         current = driver.applied_current(velocity[self._speeds], command, driver_mode)
         return Evaluation(self._inverse.dot(forces[rows]),
-                          np.concatenate((integrands[self._integral], current)),
+                          integrands[self._integral].tolist() + current.tolist(),
                           driver.saturated(driver_mode), mode, matrix)
 
 
@@ -143,9 +143,9 @@ class RosenbrockStep(NamedTuple):
     travel : ndarray, shape (v,)
         ``∫ z dt`` over the step (trapezoidal rule on the sub-steps): the wheel angles'
         increments on the wheel speeds' rows.
-    integrals : ndarray, shape (i,)
+    integrals : list of float, length i
         Increments of the integral blocks over the step.
-    current_integral : ndarray, shape (n,)
+    current_integral : list of float, length n
         ``∫ j dt`` of the applied currents [A*s].
     limited : ndarray of bool, shape (n,)
         Wheels voltage-saturated at any evaluation of the step.
@@ -162,8 +162,8 @@ class RosenbrockStep(NamedTuple):
 
     velocity: np.ndarray
     travel: np.ndarray
-    integrals: np.ndarray
-    current_integral: np.ndarray
+    integrals: List[float]
+    current_integral: List[float]
     limited: np.ndarray
     switches: int
     pieces: List[Tuple[float, np.ndarray]]
@@ -290,11 +290,13 @@ class RosenbrockIntegrator:
             saturated = (start.saturated if start.saturated is stage.saturated
                          else start.saturated | stage.saturated)
             if quadrature is None:
-                quadrature = half * (start.quadrature + stage.quadrature)
+                quadrature = [half * (a + b) for a, b in zip(start.quadrature,
+                                                             stage.quadrature)]
                 limited = saturated
                 travel = half * (z + end)
             else:
-                quadrature += half * (start.quadrature + stage.quadrature)
+                quadrature = [total + half * (a + b) for total, a, b in zip(
+                    quadrature, start.quadrature, stage.quadrature)]
                 limited = limited | saturated
                 travel += half * (z + end)
             pieces.append((h, end))
@@ -308,6 +310,6 @@ class RosenbrockIntegrator:
         self.accepted += len(pieces)
         self.rejected += rejected
         self.forced += forced
-        count = quadrature.shape[0] - limited.shape[0]
+        count = len(quadrature) - limited.shape[0]
         return RosenbrockStep(z, travel, quadrature[:count], quadrature[count:], limited,
                               switches, pieces, rejected, forced)

@@ -174,7 +174,14 @@ class TractionRates:
     # -- the contact -----------------------------------------------------------------------
 
     def _contact_at(self, z: np.ndarray) -> tuple:
-        """Return ([s; u] / σ, q, loads twice, F_h, (I - P T)⁻¹ as floats, lifted) at z."""
+        """
+        Return what the rates take from the state alone, kept for the last state asked.
+
+        ``([s; u] / σ, q, loads twice, F_h, (I - P T)⁻¹ as floats, lifted, the
+        accelerations M⁻¹ Q phi - D⁻¹ c(v_r) on z's rows, the contact's dissipated power)``:
+        none depends on the command, so a plant step's first evaluation takes them from the
+        last one's sample.
+        """
         if z is self._contact_key:
             return self._contact
         scaled = self._scaled_slip_map.dot(z)
@@ -185,14 +192,28 @@ class TractionRates:
         if min(loads.tolist()) < 0.0:
             lifted = loads < 0.0
             loads[lifted] = 0.0
+        loaded = loads * q                                   # phi = c ∘ loaded
+        accelerations = self._scaled_accelerations.dot(loaded)
+        # The velocity product, -D⁻¹ c(v_r), on the body's rows (in floats).
+        n = self.count
+        v, v_n, w = z[n:].tolist()
+        x_cm, y_cm = self._com
+        m = self._mass
+        c0, c1, c2 = (-m * w * (v_n + w * x_cm), m * w * (v - w * y_cm),
+                      m * w * (x_cm * v + y_cm * v_n))
+        (d00, d01, d02), (d10, d11, d12), (d20, d21, d22) = self._inverse_body_rows
+        accelerations[n] -= d00 * c0 + d01 * c1 + d02 * c2
+        accelerations[n + 1] -= d10 * c0 + d11 * c1 + d12 * c2
+        accelerations[n + 2] -= d20 * c0 + d21 * c1 + d22 * c2
         self._contact_key = z
-        self._contact = (scaled, q, loads, force, inverse, lifted)
+        self._contact = (scaled, q, loads, force, inverse, lifted, accelerations,
+                         float(loaded.dot(self._dissipation_weights * scaled)))
         return self._contact
 
     def contact(self, z: np.ndarray) -> Tuple[np.ndarray, np.ndarray, int]:
         """Return (slip s [m/s], loads N [N], lifted wheels) at z, arrays read-only (n,)."""
         n = self.count
-        scaled, _, loads, _, _, lifted = self._contact_at(z)
+        scaled, _, loads, _, _, lifted, _, _ = self._contact_at(z)
         slip = scaled[:n] * self._sigma
         # A view of the kept loads (never written once computed).
         wheel_loads = loads[:n]
@@ -205,29 +226,21 @@ class TractionRates:
     def evaluate(self, z: np.ndarray, jacobian: bool = False) -> Evaluation:
         """Return the :class:`Evaluation` at ``z = [omega_w; v_r]``, shape (n + 3,)."""
         n = self.count
-        values = z.tolist()
-        speeds = values[:n]
+        speeds = z[:n].tolist()
         if self._modal:
             band = self._band
-            code = tuple(1 if speed - mid > band else -1 if speed - mid < -band else 0
-                         for speed, mid in zip(speeds, self._mids))
+            code = tuple([1 if speed - mid > band else -1 if speed - mid < -band else 0
+                          for speed, mid in zip(speeds, self._mids)])
         else:
             code = None
         inputs = self._inputs.get(code)
         linear, drive, base_current, slope, saturated = (
             inputs if inputs is not None else self._mode_constants(code))
-        scaled, q, loads, force, inverse, lifted = self._contact_at(z)
-        loaded = loads * q                                   # phi = c ∘ loaded
-        rate = linear.dot(z) + drive + self._scaled_accelerations.dot(loaded)
-        v, v_n, w = values[n:]
-        x_cm, y_cm = self._com
-        m = self._mass
-        c0, c1, c2 = (-m * w * (v_n + w * x_cm), m * w * (v - w * y_cm),
-                      m * w * (x_cm * v + y_cm * v_n))
-        (d00, d01, d02), (d10, d11, d12), (d20, d21, d22) = self._inverse_body_rows
-        rate[n] -= d00 * c0 + d01 * c1 + d02 * c2
-        rate[n + 1] -= d10 * c0 + d11 * c1 + d12 * c2
-        rate[n + 2] -= d20 * c0 + d21 * c1 + d22 * c2
+        scaled, q, loads, force, inverse, lifted, accelerations, dissipated = (
+            self._contact_at(z))
+        # L_p z + b_p(u) is zero on the body's rows: there the sum is the accelerations'.
+        rate = linear.dot(z) + drive
+        rate += accelerations
         current = (base_current if slope is None
                    else [j - k * speed for j, k, speed in zip(base_current, slope, speeds)])
         squares = cross = viscous = 0.0
@@ -235,7 +248,7 @@ class TractionRates:
             squares += j * j
             cross += j * speed
             viscous += speed * speed
-        friction = self._damping * viscous + float(loaded.dot(self._dissipation_weights * scaled))
+        friction = self._damping * viscous + dissipated
         slopes = []
         watched = q
         if self._coulomb_torques:
@@ -247,7 +260,7 @@ class TractionRates:
                 slopes.append((torque, speed, dry))
                 watched = np.concatenate((watched, dry))
         copper = self._resistance * squares
-        quadrature = np.array([copper + self._back_emf * cross, copper, friction, *current])
+        quadrature = [copper + self._back_emf * cross, copper, friction, *current]
         matrix = None
         if jacobian:
             matrix = self._jacobian_matrix
@@ -261,7 +274,7 @@ class TractionRates:
                 matrix = None
             if matrix is None:
                 matrix = self._jacobian(linear, q, self._coefficients * loads, force, inverse,
-                                        lifted, values, slopes)
+                                        lifted, z[n:].tolist(), slopes)
                 self._jacobian_matrix, self._jacobian_code = matrix, code
                 self._jacobian_at, self._jacobian_age = watched, 1
                 self.jacobians += 1
@@ -271,7 +284,7 @@ class TractionRates:
         """Compute the Jacobian anew at the next evaluation that asks for one."""
         self._jacobian_matrix = None
 
-    def _jacobian(self, linear, q, weights, force, inverse, lifted, values, slopes):
+    def _jacobian(self, linear, q, weights, force, inverse, lifted, twist, slopes):
         n = self.count
         rate = ((1.0 - q * q)[:, np.newaxis]) * self._scaled_slip_map         # dq/dz
         sensitivity = (self._first * force[0] + self._second * force[1]
@@ -283,7 +296,7 @@ class TractionRates:
         contact_rate = (weights[:, np.newaxis] * rate
                         + (self._coefficients * q)[:, np.newaxis] * load_rate)
         matrix = linear + self._accelerations.dot(contact_rate)
-        v, v_n, w = values[n:]
+        v, v_n, w = twist
         x_cm, y_cm = self._com
         m = self._mass
         matrix[n:, n:] -= self._inverse_body.dot(np.array((
