@@ -270,12 +270,13 @@ class OmniController:
         # Slip is observable with n > 3: a rigid robot that does not slip has its wheel
         # speeds in range(M) (MODEL_NOTES P2), so P omega is what slips.
         self._slip_projector = self.model.null_projector if count > 3 else None
-        self._slip_peak = np.zeros(count)
+        # The peaks and the last speeds as floats: set_feedback updates them every step.
+        self._slip_peak = [0.0] * count
         #: max_i |(P omega)_i| [rad/s] beyond which the wheels are reported as slipping.
         self.slip_threshold = (SLIP_FLAG_FACTOR * params.floor.slip_velocity
                                / self.model.wheel_radius)
-        self._spin_up_peak = np.zeros(count)
-        self._last_speeds = np.zeros(count)
+        self._spin_up_peak = [0.0] * count
+        self._last_speeds = [0.0] * count
         self._last_speeds_time = -math.inf
         setup = prepare_setup(params, self.model)
         self._shaper = ReferenceShaper(self.model, setup.limits)
@@ -447,14 +448,13 @@ class OmniController:
         time = float(time)
         self._feedback_time = time
         if self._slip_projector is not None:
-            np.maximum(self._slip_peak, np.abs(self._slip_projector @ self._feedback),
-                       out=self._slip_peak)
+            self._slip_peak = [max(peak, abs(slip)) for peak, slip in zip(
+                self._slip_peak, self._slip_projector.dot(self._feedback).tolist())]
         interval = time - self._last_speeds_time
         if 0.0 < interval <= MAX_SPIN_UP_INTERVAL:
-            np.maximum(self._spin_up_peak,
-                       np.abs(self._feedback - self._last_speeds) / interval,
-                       out=self._spin_up_peak)
-        self._last_speeds[:] = self._feedback
+            self._spin_up_peak = [max(peak, abs(speed - last) / interval) for peak, speed, last
+                                  in zip(self._spin_up_peak, values, self._last_speeds)]
+        self._last_speeds = values
         self._last_speeds_time = time
 
     def spin_up_bound(self) -> np.ndarray:
@@ -474,8 +474,8 @@ class OmniController:
 
     def take_spinning_wheels(self) -> List[int]:
         """Return the wheels (from 0) that spun up past :meth:`spin_up_bound` since last asked."""
-        spinning = np.flatnonzero(self._spin_up_peak > self.spin_up_bound()).tolist()
-        self._spin_up_peak[:] = 0.0
+        spinning = np.flatnonzero(np.array(self._spin_up_peak) > self.spin_up_bound()).tolist()
+        self._spin_up_peak = [0.0] * self._count
         return spinning
 
     def take_slip_peak(self) -> np.ndarray:
@@ -487,8 +487,8 @@ class OmniController:
         from the wheels). A wheel beyond :attr:`slip_threshold` spins up (or is held) apart
         from the body: it slips.
         """
-        peak = self._slip_peak.copy()
-        self._slip_peak[:] = 0.0
+        peak = np.array(self._slip_peak)
+        self._slip_peak = [0.0] * self._count
         return peak
 
     def reset(self) -> None:
@@ -500,8 +500,8 @@ class OmniController:
         self._state[:] = 0.0
         self._shaper.reset()
         self._last_speeds_time = -math.inf
-        self._slip_peak[:] = 0.0
-        self._spin_up_peak[:] = 0.0
+        self._slip_peak = [0.0] * self._count
+        self._spin_up_peak = [0.0] * self._count
 
     def _command_is_fresh(self, time: float) -> bool:
         if self._command_time == -math.inf:
@@ -531,7 +531,7 @@ class OmniController:
             self._history[:] = 0.0
             self._shaper.reset(self.model.body_twist(self._feedback))
         reference = self._reference(self._shaper.step_twist(target, self._period))
-        product = self._gain @ self._state
+        product = self._gain.dot(self._state)
         if self._coulomb_gain:
             dry = self._coulomb_gain * np.tanh(self._references[:self._count]
                                                / COULOMB_FEEDFORWARD_SPEED)

@@ -96,7 +96,7 @@ def wheel_reference(wheel_map: np.ndarray, twist: Twist,
     product; the sample's wheel arrays are views of the returned vector.
     """
     both = np.array(twist + rate)
-    wheels = wheel_map @ both
+    wheels = wheel_map.dot(both)
     count = wheels.shape[0] // 2
     return WheelReference(both[:3], both[3:], wheels[:count], wheels[count:]), wheels
 
@@ -246,9 +246,12 @@ class ReferenceShaper:
         floor = self._limits.floor
         if floor.carries(whole):
             return 1.0
-        per_unit = self._inertia @ np.array(wanted)
-        return floor.traction_scale(per_unit, np.array(whole) - per_unit,
-                                    vectoring=self._limits.vectoring)
+        per_unit = self._inertia.dot(np.array(wanted))
+        if not self._limits.vectoring:
+            values = per_unit.tolist()
+            return floor.plain_traction_scale(
+                values, [total - part for total, part in zip(whole, values)])
+        return floor.traction_scale(per_unit, np.array(whole) - per_unit, vectoring=True)
 
     def wrench(self, twist: Twist, rate: Twist) -> Tuple[float, float, float]:
         """

@@ -99,6 +99,17 @@ class FloorModel:
                     return 0.0
         return max(high, 0.0) if low <= high else 0.0
 
+    def plain_traction_scale(self, per_unit, fixed) -> float:
+        """
+        Return :meth:`traction_scale` without vectoring, for wrenches given as float lists.
+
+        ``per_unit`` W_1 and ``fixed`` W_0 as three floats each (a control step's path): 1 if
+        the floor carries ``W_1 + W_0`` whole, else the plain forces' largest share.
+        """
+        if self.carries([a + b for a, b in zip(per_unit, fixed)]):
+            return 1.0
+        return self._plain_scale(per_unit, fixed)
+
     def carries(self, wrench) -> bool:
         """Return whether every wheel keeps traction, |f_i| <= mu N_i, for ``wrench`` (floats)."""
         fx, fy, torque = wrench
@@ -168,9 +179,7 @@ class FloorModel:
         """
         w1 = np.asarray(wrench_per_unit, dtype=float)
         w0 = np.asarray(wrench_fixed, dtype=float)
-        if self.carries((w1 + w0).tolist()):
-            return 1.0
-        plain = self._plain_scale(w1.tolist(), w0.tolist())
+        plain = self.plain_traction_scale(w1.tolist(), w0.tolist())
         if not vectoring or self.free_forces.shape[1] == 0 or plain >= 1.0:
             return plain
         f1, f0 = self.allocation @ w1, self.allocation @ w0

@@ -316,6 +316,8 @@ class OmniPlant:
         self._slipping = 'body_twist' in layout
         self._contact = next((effect for effect in system.effects
                               if isinstance(effect, FloorContact)), None)
+        if self._slipping:
+            self._body_inertia_rows = tuple(map(tuple, base.body_inertia.tolist()))
         self._rigid_loads = (None if self._slipping else
                              RigidBodyLoads(model, plant.model == 'rigid_body'))
         self._extra_slice = slice(2 * n, layout.dynamic.stop)
@@ -725,8 +727,8 @@ class OmniPlant:
         self._located_steps += 1
         mean_currents = result.current_integral / period
         mean_voltages = self._resistance * mean_currents + self._emf * result.angle / period
-        null_speeds = self._projector @ speeds
-        null = math.sqrt(null_speeds @ null_speeds)
+        null_speeds = self._projector.dot(speeds)
+        null = math.sqrt(null_speeds.dot(null_speeds))
         return self._sample(currents, tripped, _read_only(mean_currents),
                             _read_only(mean_voltages), _read_only(result.limited),
                             _read_only(np.array(self._twist)), null,
@@ -761,14 +763,21 @@ class OmniPlant:
         self._twist = end_twist
         if twist_rows is not None:
             body = velocity[twist_rows]
-            body_twist = tuple(body.tolist())
+            state = velocity.tolist()
+            body_twist = tuple(state[twist_rows])
             forward, left, turn = travel[twist_rows]
             self._true_pose = se2.advance_pose(self._true_pose, forward, left, turn,
                                                self._true_twist, body_twist, period)
             self._true_twist = body_twist
             floor = self._floor_state(velocity)
-            # ½ J_eq |omega_w|² + ½ v_rᵀ D v_r with the base's block-diagonal inertia.
-            kinetic = 0.5 * float(velocity.dot(self._base.inertia.dot(velocity)))
+            # ½ J_eq |omega_w|² + ½ v_rᵀ D v_r in floats (the base's block-diagonal inertia).
+            (d00, d01, d02), (d10, d11, d12), (d20, d21, d22) = self._body_inertia_rows
+            v, v_n, w = body_twist
+            kinetic = 0.5 * (self._base.wheel_inertia * sum([speed * speed for speed
+                                                             in state[speed_rows]])
+                             + v * (d00 * v + d01 * v_n + d02 * w)
+                             + v_n * (d10 * v + d11 * v_n + d12 * w)
+                             + w * (d20 * v + d21 * v_n + d22 * w))
         else:
             self._true_pose, self._true_twist = self._pose, self._twist
             rates = self._rosenbrock.rates.evaluate(velocity).rate
@@ -783,8 +792,8 @@ class OmniPlant:
         # The means over the step in floats: R j + K N theta' for the voltages.
         means = [value / period for value in result.current_integral]
         resistance, emf = self._resistance, self._emf / period
-        voltages = [resistance * mean + emf * step
-                    for mean, step in zip(means, travel[speed_rows])]
+        means_and_voltages = _read_only(np.array((means, [
+            resistance * mean + emf * step for mean, step in zip(means, travel[speed_rows])])))
         poses = _read_only(np.array((self._pose, self._true_pose)))
         pose = poses[0]
         if twist_rows is not None:
@@ -795,8 +804,8 @@ class OmniPlant:
         return PlantSample(
             self._step_index * period, speeds,
             self._measure(speeds) if self._noise_std > 0.0 else speeds, angles, currents,
-            _read_only(np.array(means)), _read_only(np.array(voltages)),
-            _read_only(result.limited), odometry_twist, pose, null, tripped, result.switches,
+            means_and_voltages[0], means_and_voltages[1], _read_only(result.limited),
+            odometry_twist, pose, null, tripped, result.switches,
             energy[0], energy[1], energy[2], self._gear_loss_fraction * (energy[0] - energy[1]),
             kinetic, slip, loads, lifted, true_twist, true_pose)
 
@@ -820,8 +829,8 @@ class OmniPlant:
         for piece in result.pieces:
             for index, value in enumerate(piece.integrals.tolist()):
                 energy[index] += value
-            end_twist = tuple((self._twist_map @ piece.speeds).tolist())
-            forward, left, turn = (self._twist_map @ piece.angle).tolist()
+            end_twist = tuple(self._twist_map.dot(piece.speeds).tolist())
+            forward, left, turn = self._twist_map.dot(piece.angle).tolist()
             self._pose = se2.advance_pose(self._pose, forward, left, turn, self._twist,
                                           end_twist, piece.duration)
             self._twist = end_twist

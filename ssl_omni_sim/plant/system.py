@@ -126,7 +126,7 @@ class EffectSum:
     def accelerate(self, forces: np.ndarray) -> np.ndarray:
         """Return the dynamic rates of ``forces``: ``M⁻¹`` applied to the VELOCITY rows."""
         velocity = self.layout.velocity
-        forces[velocity] = self.base.inverse_inertia @ forces[velocity]
+        forces[velocity] = self.base.inverse_inertia.dot(forces[velocity])
         return forces
 
     def integrands(self, state: np.ndarray, command: np.ndarray, mode: Tuple) -> np.ndarray:

@@ -48,7 +48,9 @@ class VelocityProduct(Effect):
                   out: np.ndarray) -> None:
         """Add ``-r (M⁺)ᵀ c(r M⁺ omega_w)`` [N*m] to the wheel speeds' rows."""
         speeds = state[self._speeds]
-        out[self._speeds] += (self._spin @ speeds) * (self._product @ speeds)
+        # ndarray.dot, not @: the same BLAS products without the operator's dispatch (a
+        # sub-step of the general integrator calls this four or five times).
+        out[self._speeds] += self._spin.dot(speeds) * self._product.dot(speeds)
 
     def add_jacobian(self, state: np.ndarray, command: np.ndarray, mode: Mode,
                      out: np.ndarray) -> None:

@@ -125,7 +125,7 @@ class GeneralIntegrator:
         self._last = (state[:n].tolist(), state[2 * n:].tolist(), commanded, key, carried)
         angle, current, limited, switches, pieces = totals
         mode = self.system.linear_mode(key)
-        rate = self._linear_rate(mode) @ self._stimulus(state, mode.effective_input(command))
+        rate = self._linear_rate(mode).dot(self._stimulus(state, mode.effective_input(command)))
         if carried[0] is not None:
             rate += carried[0]
         return StepResult(state[:n], angle, current, limited, switches, mode, pieces,
@@ -213,14 +213,14 @@ class GeneralIntegrator:
             z[:n] = stages[1:, :n].T
             z[n:] = inputs[:, np.newaxis]
             powers = np.einsum('kij,is,js->ks', mode.power_weights, z, z)
-            quadrature = (powers[:, :3] - powers[:, 3:]) @ _LATER_WEIGHTS
+            quadrature = (powers[:, :3] - powers[:, 3:]).dot(_LATER_WEIGHTS)
             if self._integrand_effects:
                 out = np.zeros((self._layout_size, 4))
                 columns = stages[:4].T
                 for effect in self._integrand_effects:
                     effect.add_integrands(columns, command,
                                           self.system.effect_mode(effect, key), out)
-                quadrature += out[self._integral] @ _WEIGHTS
+                quadrature += out[self._integral].dot(_WEIGHTS)
             integrals += quadrature * (duration / 6.0)
         totals[4].append(Piece(duration, angle, end[:n], integrals))
 
@@ -288,7 +288,7 @@ class GeneralIntegrator:
         out = np.zeros(self._size)
         for add_force, mode in forces:
             add_force(state, command, mode, out)
-        return self._inverse_mass @ out
+        return self._inverse_mass.dot(out)
 
     def _lawson(self, matrices: _Matrices, forces: List, state: np.ndarray,
                 stimulus: np.ndarray, command: np.ndarray, period: float,
@@ -302,18 +302,18 @@ class GeneralIntegrator:
         free response); and N at the start.
         """
         free_full, free_half, carry_full, carry_half = matrices
-        full = free_full @ stimulus
-        half = free_half @ stimulus
+        full = free_full.dot(stimulus)
+        half = free_half.dot(stimulus)
         if not self._nonlinear:
             return full, None, None
         k1 = self._remainder(forces, state, command) if start_k is None else start_k
-        stage2 = half + (0.5 * period) * (carry_half @ k1)
+        stage2 = half + (0.5 * period) * carry_half.dot(k1)
         k2 = self._remainder(forces, stage2, command)
         stage3 = half + (0.5 * period) * k2
         k3 = self._remainder(forces, stage3, command)
-        stage4 = full + period * (carry_half @ k3)
+        stage4 = full + period * carry_half.dot(k3)
         k4 = self._remainder(forces, stage4, command)
-        end = full + (period / 6.0) * (carry_full @ k1 + carry_half @ (2.0 * (k2 + k3)) + k4)
+        end = full + (period / 6.0) * (carry_full.dot(k1) + carry_half.dot(2.0 * (k2 + k3)) + k4)
         return end, np.array([state, stage2, stage3, stage4, half, half, full]), k1
 
     # -- mode switches ---------------------------------------------------------------------
@@ -321,7 +321,7 @@ class GeneralIntegrator:
     def _guarded(self, key: Tuple, mode: LinearMode, state: np.ndarray, stimulus: np.ndarray,
                  k: Optional[np.ndarray], command: np.ndarray) -> tuple:
         """Return (guards, guard rates) at ``state``, its rate being linear part plus k."""
-        rate = self._linear_rate(mode) @ stimulus
+        rate = self._linear_rate(mode).dot(stimulus)
         if k is not None:
             rate += k
         system = self.system

@@ -107,6 +107,8 @@ class TractionRates:
         twice = contact._twice
         self._loads_map = np.column_stack((contact.static_loads, contact.transfer))[twice]
         self._transfer_twice = contact.transfer[twice]
+        # [1, F_x, F_y], rewritten in place by every contact solve.
+        self._pulled = np.ones(3)
         # Dry friction, per effect that gives it.
         self._coulomb_torques = [np.broadcast_to(effect.torque, (n,)).astype(float)
                                  for effect in dry]
@@ -187,7 +189,9 @@ class TractionRates:
         scaled = self._scaled_slip_map.dot(z)
         q = np.tanh(scaled)
         force, inverse = horizontal_force(self._load_map.dot(q).tolist(), self._mu)
-        loads = self._loads_map.dot((1.0, force[0], force[1]))
+        pulled = self._pulled                                # [1, F_x, F_y]
+        pulled[1], pulled[2] = force
+        loads = self._loads_map.dot(pulled)
         lifted = None
         if min(loads.tolist()) < 0.0:
             lifted = loads < 0.0
