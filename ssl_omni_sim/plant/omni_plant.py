@@ -792,19 +792,21 @@ class OmniPlant:
         # The means over the step in floats: R j + K N theta' for the voltages.
         means = [value / period for value in result.current_integral]
         resistance, emf = self._resistance, self._emf / period
-        means_and_voltages = _read_only(np.array((means, [
-            resistance * mean + emf * step for mean, step in zip(means, travel[speed_rows])])))
-        poses = _read_only(np.array((self._pose, self._true_pose)))
-        pose = poses[0]
+        n = self._count
+        # One flat array each (cheaper to build than nested ones), the sample's are views.
+        means_and_voltages = _read_only(np.array(means + [
+            resistance * mean + emf * step for mean, step in zip(means, travel[speed_rows])]))
+        poses = _read_only(np.array(self._pose + self._true_pose))
+        pose = poses[:3]
         if twist_rows is not None:
-            true_twist, true_pose = body, poses[1]
+            true_twist, true_pose = body, poses[3:]
         else:
             true_twist, true_pose = odometry_twist, pose
         slip, loads, lifted = floor
         return PlantSample(
             self._step_index * period, speeds,
             self._measure(speeds) if self._noise_std > 0.0 else speeds, angles, currents,
-            means_and_voltages[0], means_and_voltages[1], _read_only(result.limited),
+            means_and_voltages[:n], means_and_voltages[n:], _read_only(result.limited),
             odometry_twist, pose, null, tripped, result.switches,
             energy[0], energy[1], energy[2], self._gear_loss_fraction * (energy[0] - energy[1]),
             kinetic, slip, loads, lifted, true_twist, true_pose)
