@@ -305,6 +305,7 @@ class OmniPlant:
         self._gear_loss_fraction = 1.0 - motor.gear_efficiency
         self._twist_map = model.wheel_radius * np.array(model.M_pinv)   # r M⁺, (3, n)
         self._projector = np.array(model.null_projector)
+        self._speed_readout = np.vstack((self._twist_map, self._projector))
         self._noise_std = plant.encoder_noise_std
         self._timeout_steps = plant.command_timeout / self._period - 1e-9
         self._zeros = _read_only(np.zeros(n))
@@ -315,6 +316,8 @@ class OmniPlant:
         self._slipping = 'body_twist' in layout
         self._contact = next((effect for effect in system.effects
                               if isinstance(effect, FloorContact)), None)
+        if self._slipping:
+            self._body_inertia_rows = tuple(map(tuple, base.body_inertia.tolist()))
         self._rigid_loads = (None if self._slipping else
                              RigidBodyLoads(model, plant.model == 'rigid_body'))
         self._extra_slice = slice(2 * n, layout.dynamic.stop)
@@ -734,8 +737,8 @@ class OmniPlant:
         self._located_steps += 1
         mean_currents = result.current_integral / period
         mean_voltages = self._resistance * mean_currents + self._emf * result.angle / period
-        null_speeds = self._projector @ speeds
-        null = math.sqrt(null_speeds @ null_speeds)
+        null_speeds = self._projector.dot(speeds)
+        null = math.sqrt(null_speeds.dot(null_speeds))
         return self._sample(currents, tripped, _read_only(mean_currents),
                             _read_only(mean_voltages), _read_only(result.limited),
                             _read_only(np.array(self._twist)), null,
@@ -747,7 +750,7 @@ class OmniPlant:
         currents = _read_only(np.array(command))
         result: RosenbrockStep = self._rosenbrock.step(self._velocity, currents)
         energy = self._energy
-        for index, value in enumerate(result.integrals.tolist()):
+        for index, value in enumerate(result.integrals):
             energy[index] += value
         period = self._period
         self._velocity = velocity = result.velocity
@@ -755,25 +758,36 @@ class OmniPlant:
         speed_rows, twist_rows = self._speed_rows, self._twist_rows
         speeds = velocity[speed_rows]
         angle = result.travel[speed_rows]
+        travel = result.travel.tolist()
+        # [r M⁺; P] omega_w: the odometry's twist and the speeds outside range(M) (P2).
+        readout = self._speed_readout.dot(speeds)
+        odometry_twist = _read_only(readout[:3])
+        values = readout.tolist()
+        end_twist = tuple(values[:3])
+        null = math.sqrt(sum([value * value for value in values[3:]]))
         # One SE(2) arc per plant step for each pose, with the step's travel (as the exact
         # integrator's): the wheel odometry of the angles, the true pose of the body twist.
-        twist_map = self._twist_map
-        odometry_twist = twist_map.dot(speeds)
-        end_twist = tuple(odometry_twist.tolist())
-        forward, left, turn = twist_map.dot(angle).tolist()
+        forward, left, turn = self._twist_map.dot(angle).tolist()
         self._pose = se2.advance_pose(self._pose, forward, left, turn, self._twist, end_twist,
                                       period)
         self._twist = end_twist
         if twist_rows is not None:
             body = velocity[twist_rows]
-            body_twist = tuple(body.tolist())
-            forward, left, turn = result.travel[twist_rows].tolist()
+            state = velocity.tolist()
+            body_twist = tuple(state[twist_rows])
+            forward, left, turn = travel[twist_rows]
             self._true_pose = se2.advance_pose(self._true_pose, forward, left, turn,
                                                self._true_twist, body_twist, period)
             self._true_twist = body_twist
             floor = self._floor_state(velocity)
-            # ½ J_eq |omega_w|² + ½ v_rᵀ D v_r with the base's block-diagonal inertia.
-            kinetic = 0.5 * float(velocity.dot(self._base.inertia.dot(velocity)))
+            # ½ J_eq |omega_w|² + ½ v_rᵀ D v_r in floats (the base's block-diagonal inertia).
+            (d00, d01, d02), (d10, d11, d12), (d20, d21, d22) = self._body_inertia_rows
+            v, v_n, w = body_twist
+            kinetic = 0.5 * (self._base.wheel_inertia * sum([speed * speed for speed
+                                                             in state[speed_rows]])
+                             + v * (d00 * v + d01 * v_n + d02 * w)
+                             + v_n * (d10 * v + d11 * v_n + d12 * w)
+                             + w * (d20 * v + d21 * v_n + d22 * w))
         else:
             self._true_pose, self._true_twist = self._pose, self._twist
             rates = self._rosenbrock.rates.evaluate(velocity).rate
@@ -785,25 +799,27 @@ class OmniPlant:
         self._angles = angles = _read_only(self._angles + angle)
         self._step_index += 1
         self._located_steps += 1
-        mean_currents = _read_only(result.current_integral / period)
-        mean_voltages = _read_only(self._resistance * mean_currents
-                                   + (self._emf / period) * angle)
-        null_speeds = self._projector.dot(speeds)
-        slip, loads, lifted = floor
-        pose = _read_only(np.array(self._pose))
+        # The means over the step in floats: R j + K N theta' for the voltages.
+        means = [value / period for value in result.current_integral]
+        resistance, emf = self._resistance, self._emf / period
+        n = self._count
+        # One flat array each (cheaper to build than nested ones), the sample's are views.
+        means_and_voltages = _read_only(np.array(means + [
+            resistance * mean + emf * step for mean, step in zip(means, travel[speed_rows])]))
+        poses = _read_only(np.array(self._pose + self._true_pose))
+        pose = poses[:3]
         if twist_rows is not None:
-            true_twist, true_pose = body, _read_only(np.array(self._true_pose))
+            true_twist, true_pose = body, poses[3:]
         else:
             true_twist, true_pose = odometry_twist, pose
-        energy = self._energy
-        odometry_twist.setflags(write=False)
+        slip, loads, lifted = floor
         return PlantSample(
             self._step_index * period, speeds,
             self._measure(speeds) if self._noise_std > 0.0 else speeds, angles, currents,
-            mean_currents, mean_voltages, _read_only(result.limited), odometry_twist, pose,
-            math.sqrt(null_speeds.dot(null_speeds)), tripped, result.switches, energy[0],
-            energy[1], energy[2], self._gear_loss_fraction * (energy[0] - energy[1]), kinetic,
-            slip, loads, lifted, true_twist, true_pose)
+            means_and_voltages[:n], means_and_voltages[n:], _read_only(result.limited),
+            odometry_twist, pose, null, tripped, result.switches,
+            energy[0], energy[1], energy[2], self._gear_loss_fraction * (energy[0] - energy[1]),
+            kinetic, slip, loads, lifted, true_twist, true_pose)
 
     def _effect_floor_state(self, velocity: np.ndarray) -> Tuple[np.ndarray, np.ndarray, int]:
         """Return (slip [m/s], loads [N], lifted) of ``traction`` at the velocity states."""
@@ -825,8 +841,8 @@ class OmniPlant:
         for piece in result.pieces:
             for index, value in enumerate(piece.integrals.tolist()):
                 energy[index] += value
-            end_twist = tuple((self._twist_map @ piece.speeds).tolist())
-            forward, left, turn = (self._twist_map @ piece.angle).tolist()
+            end_twist = tuple(self._twist_map.dot(piece.speeds).tolist())
+            forward, left, turn = self._twist_map.dot(piece.angle).tolist()
             self._pose = se2.advance_pose(self._pose, forward, left, turn, self._twist,
                                           end_twist, piece.duration)
             self._twist = end_twist
