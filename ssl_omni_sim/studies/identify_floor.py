@@ -38,10 +38,9 @@ from ssl_omni_control.model.dynamics import OmniModel
 from ssl_omni_control.model.floor import FloorModel
 from ssl_omni_control.model.schema import OmniParams
 from ssl_omni_sim.studies.recordings import WheelRecording
-
-#: A wheel slides (the floor limits its force) where |s| > SLIDING_FACTOR * slip_velocity:
-#: the run report's criterion (``studies/report.py``), the force within 1e-4 of mu N.
-SLIDING_FACTOR = 5.0
+# A wheel slides (the floor limits its force) where |s| > SLIDING_FACTOR * slip_velocity:
+# the run report's criterion, the force within 1e-4 of mu N.
+from ssl_omni_sim.studies.report import SLIDING_FACTOR
 #: Eq. (21) assumes no slip: an interval where any wheel's |s| exceeds this many
 #: slip_velocity at either end is left out of its fit (the contact force is then 96 % of
 #: mu N or more, and the body no longer follows the wheels).

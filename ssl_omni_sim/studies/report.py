@@ -17,6 +17,7 @@ import math
 from typing import List, Tuple
 
 import numpy as np
+from ssl_omni_control.control.controller import SLIP_FLAG_FACTOR
 from ssl_omni_control.model import se2
 from ssl_omni_sim.studies.lockstep import RunRecord
 from ssl_omni_sim.studies.scenarios import Scenario
@@ -31,8 +32,8 @@ MIN_STEP_SEGMENT = 0.3
 SETTLING_BAND = 0.02
 #: A wheel slides when |s_i| exceeds this many floor.slip_velocity: its contact force is then
 #: within 1e-4 of mu N_i (tanh 5), the floor gives no more, and asking more only spins the
-#: wheel (the controller's slip flag uses the same factor).
-SLIDING_FACTOR = 5.0
+#: wheel (the controller's slip flag: the same factor, one constant).
+SLIDING_FACTOR = SLIP_FLAG_FACTOR
 #: Slip [m/s] and drift [m] below this are round-off (over DDS a no-slip plant's slip is
 #: r (omega - M M+ omega), about 1e-13): the report prints the floor's lines only above it.
 ROUND_OFF_SLIP = 1e-9
