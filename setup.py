@@ -17,7 +17,7 @@ setup(
     ],
     install_requires=['setuptools', 'numpy', 'scipy', 'PyYAML', 'matplotlib', 'tqdm',
                       'mcap-ros2-support', 'protobuf'],
-    package_data={'ssl_omni_control.ros': ['fastdds_profile.xml'],
+    package_data={'ssl_omni_control.ros': ['fastdds_profile.xml', 'fastdds_loopback.xml'],
                   'ssl_omni_sim.grsim.proto': ['*.proto']},
     zip_safe=False,
     maintainer='ssl_omni_control developers',

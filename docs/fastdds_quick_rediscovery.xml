@@ -8,7 +8,11 @@
     export FASTRTPS_DEFAULT_PROFILES_FILE=/path/to/fastdds_quick_rediscovery.xml
   before starting every node. See the README's "Reliability" section. A profile file of your
   own replaces the one the nodes ship (ssl_omni_control/ros/fastdds_profile.xml), so this one keeps
-  its non-blocking UDP sends too.
+  its non-blocking UDP sends too. Its transports (shared memory and UDP) are the ones the
+  nodes take for SUBNET; under ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST rmw_fastrtps replaces
+  them with its own (shared memory included) and keeps the discovery settings below. For one
+  host without shared memory, copy these settings into a copy of
+  ssl_omni_control/ros/fastdds_loopback.xml and use that with SYSTEM_DEFAULT.
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>

@@ -1,7 +1,10 @@
 """
 Test-wide set-up, and the one set of parameter fixtures of the tests.
 
-Set-up: a private DDS domain and a writable ROS log folder per test process.
+Set-up: a private DDS domain and a writable ROS log folder per test process, and DDS on this
+machine only: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, which the test process serves as
+the nodes do (:func:`~ssl_omni_control.ros.parameters.choose_dds_profile`: UDP on the
+loopback interface, no shared memory), and the node processes it starts inherit.
 
 Parameters: the default configuration of MODEL_NOTES as a flat dict, the wheel layouts the
 tests share, and the shipped config files. Plain functions and constants, so that a test
@@ -53,6 +56,7 @@ def claim_domain() -> int:
 if 'ROS_DOMAIN_ID' not in os.environ:
     os.environ['ROS_DOMAIN_ID'] = str(claim_domain())
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.pop('ROS_STATIC_PEERS', None)
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 if not os.environ.get('ROS_LOG_DIR'):
     os.environ['ROS_LOG_DIR'] = tempfile.mkdtemp(prefix='ssl_omni_ros_log_')
@@ -62,7 +66,14 @@ from typing import Any, Dict  # noqa: E402 -- after the environment, as rclpy mu
 import pytest  # noqa: E402
 from ssl_omni_control.model.dynamics import OmniModel  # noqa: E402
 from ssl_omni_control.model.schema import OmniParams  # noqa: E402
+from ssl_omni_control.ros.parameters import (choose_dds_profile,  # noqa: E402
+                                             DDS_PROFILE_VARIABLES)
 from ssl_omni_sim.studies.config import load_params, params_from_flat  # noqa: E402
+
+# A profile of the developer's own would make the suite measure their set-up, not ours.
+for _name in DDS_PROFILE_VARIABLES:
+    os.environ.pop(_name, None)
+choose_dds_profile(os.environ)
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), '..'))
 CONFIG_DIR = os.path.join(ROOT, 'config')

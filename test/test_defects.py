@@ -541,23 +541,51 @@ def test_feedback_that_waited_in_the_queue_is_not_fresh():
 
 
 def test_dds_profile_is_chosen_only_where_none_is():
-    """The nodes' Fast DDS profile: non-blocking UDP sends, set only when the user set none."""
+    """
+    The nodes' Fast DDS profiles: non-blocking UDP sends, set only where none is set.
+
+    LOCALHOST becomes the loopback profile under SYSTEM_DEFAULT (rmw_fastrtps would add
+    shared memory to any profile for LOCALHOST); with static peers LOCALHOST is left to rmw.
+    """
     import xml.etree.ElementTree as ElementTree
 
-    from ssl_omni_control.ros.parameters import choose_dds_profile, DDS_PROFILE
+    from ssl_omni_control.ros.parameters import (choose_dds_profile, DDS_LOOPBACK_PROFILE,
+                                                 DDS_PROFILE)
 
     namespace = {'dds': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
-    root = ElementTree.parse(DDS_PROFILE).getroot()
-    udp = [descriptor for descriptor in root.iterfind('.//dds:transport_descriptor', namespace)
-           if descriptor.findtext('dds:type', namespaces=namespace) == 'UDPv4']
-    assert [d.findtext('dds:non_blocking_send', namespaces=namespace) for d in udp] == ['true']
-    assert root.findtext('.//dds:useBuiltinTransports', namespaces=namespace) == 'false'
-    environ = {}
-    assert choose_dds_profile(environ) == DDS_PROFILE
-    assert environ == {'FASTRTPS_DEFAULT_PROFILES_FILE': DDS_PROFILE}
+    for path, transports in ((DDS_PROFILE, ['SHM', 'UDPv4']),
+                             (DDS_LOOPBACK_PROFILE, ['UDPv4'])):
+        root = ElementTree.parse(path).getroot()
+        types = [descriptor.findtext('dds:type', namespaces=namespace)
+                 for descriptor in root.iterfind('.//dds:transport_descriptor', namespace)]
+        assert types == transports, (path, types)
+        assert root.findtext('.//dds:non_blocking_send', namespaces=namespace) == 'true'
+        assert root.findtext('.//dds:useBuiltinTransports', namespaces=namespace) == 'false'
+    loopback = ElementTree.parse(DDS_LOOPBACK_PROFILE).getroot()
+    sharing = [kind.text for kind in loopback.iterfind('.//dds:data_sharing/dds:kind',
+                                                       namespace)]
+    assert sharing == ['OFF', 'OFF'], sharing
+    loopback = ElementTree.parse(DDS_LOOPBACK_PROFILE).getroot()
+    assert [address.text for address in loopback.iterfind('.//dds:address', namespace)] == \
+        ['127.0.0.1'] * 3     # the interface, the discovery locator, the initial peer
+    assert loopback.find('.//dds:metatrafficMulticastLocatorList', namespace) is None
+    for given, profile, discovery in (({}, DDS_PROFILE, None),
+                                      ({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'},
+                                       DDS_PROFILE, 'SUBNET'),
+                                      ({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'},
+                                       DDS_LOOPBACK_PROFILE, 'SYSTEM_DEFAULT'),
+                                      ({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+                                        'ROS_STATIC_PEERS': '192.168.1.7'},
+                                       DDS_PROFILE, 'LOCALHOST')):
+        environ = dict(given)
+        assert choose_dds_profile(environ) == profile
+        assert environ['FASTRTPS_DEFAULT_PROFILES_FILE'] == profile
+        assert environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') == discovery
     for chosen in ({'FASTRTPS_DEFAULT_PROFILES_FILE': '/mine.xml'},
-                   {'FASTDDS_DEFAULT_PROFILES_FILE': '/mine.xml'},
-                   {'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'}):
+                   {'FASTDDS_DEFAULT_PROFILES_FILE': '/mine.xml',
+                    'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'},
+                   {'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp',
+                    'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}):
         environ = dict(chosen)
         assert choose_dds_profile(environ) is None
         assert environ == chosen

@@ -14,11 +14,12 @@ measured here are the nodes' own; the test node's reception lag is printed besid
   (header stamps), and stay zero; a controller started again drives it back to the command.
 
 The allowances are for this 2-core VM, which other test runs share: DDS delivery, and the
-time the node in question was not seen running (its host stalls a vCPU for up to 135 ms, and
-right after a SIGKILL a survivor stops for a second or more at times), measured from the
-gaps in the node's own stream and printed with the figures (``pytest -s``). Restart figures:
-process start, node constructed, loop closed (current flows again), tracking; on this machine
-mostly Python start-up and DDS discovery.
+time the node in question was not seen running (its host stalls a vCPU for up to 135 ms),
+measured from the gaps in the node's own stream, printed with the figures (``pytest -s``) and
+bounded by MAX_STALL: with Fast DDS's shared-memory transport a survivor stopped for 1-3 s
+after its peer's SIGKILL in about 1 run in 4, which the nodes' loopback UDP profile ended.
+Restart figures: process start, node constructed, loop closed (current flows again),
+tracking; on this machine mostly Python start-up and DDS discovery.
 """
 
 import re
@@ -55,11 +56,13 @@ DELIVERY_ALLOWANCE = 0.02
 #: time the publisher did not run, or samples lost on the way: an allowance either way [s].
 STALL_GAP = 0.003
 #: The output is watched for OBSERVE s after the kill: it must be zero from some sample on
-#: (see :func:`settled_zero`), and seen zero for at least STAYS s of that [s]. Long enough for
-#: the survivor's stall that Fast DDS's shared-memory transport causes at times when its peer
-#: dies (1-4 s, README "Reliability"; such a stall is measured and printed, and the bounds
-#: add it: it is the middleware's, not the node's).
-OBSERVE = 7.0
+#: (see :func:`settled_zero`), and seen zero for at least STAYS s of that [s].
+OBSERVE = 3.0
+#: The longest a survivor may go without publishing after its peer's kill [s]: a vCPU stall
+#: of this machine (up to 135 ms) passes, the 1-3 s that Fast DDS's shared-memory transport
+#: cost when the peer died holding its port's mutex (README "Reliability") does not. The nodes
+#: no longer use that transport (``choose_dds_profile``); this bound is what shows it.
+MAX_STALL = 0.5
 STAYS = 0.5
 #: Generous bounds for what takes seconds: start-up, discovery, the 1 Hz diagnostics [s].
 START_TIMEOUT = 30.0
@@ -185,6 +188,14 @@ def stalled(records, start: float, end: float) -> float:
                if later - earlier > STALL_GAP)
 
 
+def longest_gap(records, start: float, end: float) -> float:
+    """Return the longest time between two samples of ``records`` published in [start, end]."""
+    times = sorted(source for source, _, _ in records if source <= end)
+    times = [time_ for time_ in times if time_ <= start][-1:] + [
+        time_ for time_ in times if time_ > start]
+    return max((later - earlier for earlier, later in zip(times, times[1:])), default=0.0)
+
+
 def catch_up(executor, observer: Observer, records, until: float) -> None:
     """Spin until ``records`` hold a sample published after ``until`` (wall time)."""
     assert spin(executor, observer, lambda: bool(records) and records[-1][0] > until,
@@ -241,12 +252,21 @@ def restart_figures(process: NodeProcess, observer: Observer, ready_text: str,
     spawned = process.started_wall
     ready = log_time(process, ready_text)
     first_odom = first_after(observer.odom, spawned)
-    return {
+    figures = {
         'node constructed (its log line)': ready - spawned if ready else None,
         'first odom the test node receives': first_odom[1] - spawned if first_odom else None,
         'loop closed (first non-zero current)': closed - spawned,
         'tracking within tolerance (RECOVERY TIME)': tracked - spawned,
     }
+    if tracked - closed > 1.0:      # what the loop did meanwhile, to tell why
+        samples = [first_after(observer.odom, closed + second)
+                   for second in range(int(tracked - closed) + 1)]
+        figures['odom each second from the closure (v, v_n, omega)'] = [
+            tuple(round(value, 3) for value in sample[2]) for sample in samples if sample]
+        figures['diagnostics meanwhile'] = sorted({
+            value[1][:80] for source, _, value in observer.diagnostics
+            if closed <= source <= tracked})
+    return figures
 
 
 def _report(title: str, figures: dict) -> None:
@@ -321,6 +341,7 @@ def test_plant_killed_then_restarted():
                 zero, seen_zero = settled_zero(observer.commands, killed)
                 assert zero is not None, 'no zero current command after the kill'
                 stall = stalled(observer.commands, killed, zero[0])
+                gap = longest_gap(observer.commands, killed, killed + OBSERVE)
                 first_zero = _first_zero(observer.commands, killed, zero)
                 _check_survivor(controller)
 
@@ -329,6 +350,7 @@ def test_plant_killed_then_restarted():
                                                     observer.commands, lambda value: value > 0.0)
                 figures = restart_figures(restarted, observer, 'plant (', closed, tracked)
                 _check_survivor(controller)
+        assert gap <= MAX_STALL, f'the controller stalled {gap:.3f} s after the kill'
         bound = FEEDBACK_TIMEOUT + 2 * CONTROL_PERIOD + DELIVERY_ALLOWANCE + stall
         _report('plant killed (SIGKILL) while tracking 0.5 m/s', {
             'kill -> commands all zero from then on (source stamp)': zero[0] - killed,
@@ -336,6 +358,7 @@ def test_plant_killed_then_restarted():
             'test node reception lag, median / max before the kill':
                 f'{lags[len(lags) // 2]:.4f} / {lags[-1]:.4f} s',
             'gaps in its commands between (stalls, losses)': stall,
+            f'longest gap in its commands, {OBSERVE:g} s after the kill': gap,
             'bound: timeout + 2 periods + 0.02 s + that': bound,
             'kill -> first all-zero command': first_zero,
             'zero from then on, seen for': seen_zero,
@@ -372,6 +395,7 @@ def test_controller_killed_then_restarted():
                 last_before = max((record for record in observer.states if record[0] < killed),
                                   key=lambda record: record[0])
                 stall = stalled(observer.states, killed, zero[0])
+                gap = longest_gap(observer.states, killed, killed + OBSERVE)
                 first_zero = _first_zero(observer.states, killed, zero, lambda value: value[1])
                 _check_survivor(plant)
 
@@ -381,10 +405,13 @@ def test_controller_killed_then_restarted():
                 figures = restart_figures(restarted, observer, 'control of', closed, tracked)
                 _check_survivor(plant)
         simulated = zero[2][0] - last_before[2][0]
+        # The plant's wait for a command (plant.max_wait_for_command, 0.1 s) is a gap too.
+        assert gap <= MAX_STALL, f'the plant stalled {gap:.3f} s after the kill'
         bound = COMMAND_TIMEOUT + 2 * PLANT_PERIOD + DELIVERY_ALLOWANCE + stall
         _report('controller killed (SIGKILL) while tracking 0.5 m/s', {
             'kill -> effort zero from then on, plant time (stamps)': simulated,
             'gaps in its wheel_states between (stalls, losses)': stall,
+            f'longest gap in its wheel_states, {OBSERVE:g} s after the kill': gap,
             'bound: timeout + 2 periods + 0.02 s + that': bound,
             'kill -> the same in wall time (source stamp)': zero[0] - killed,
             'kill -> the same, received by the test node': zero[1] - killed,

@@ -65,3 +65,10 @@ def test_package_xml_declares_dependencies():
                        'python3-protobuf'):
         assert f'<exec_depend>{dependency}</exec_depend>' in text
     assert '<test_depend>python3-pytest</test_depend>' in text
+
+
+def test_dds_profiles_installed_beside_the_nodes(install_space):
+    """Both Fast DDS profiles the nodes choose from are installed with the package's code."""
+    found = sorted(path.name for path in install_space.glob(
+        'lib/python*/site-packages/ssl_omni_control/ros/fastdds_*.xml'))
+    assert found == ['fastdds_loopback.xml', 'fastdds_profile.xml'], found

@@ -41,6 +41,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
+from ssl_omni_control.ros.parameters import choose_dds_profile, DDS_PROFILE_VARIABLES
 from std_msgs.msg import Float64MultiArray
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -82,6 +83,9 @@ def observe(argv) -> int:
     parser.add_argument('--topics', default='odom,wheel_states')
     parser.add_argument('--cmd-vel', type=float, nargs=3, metavar=('V', 'VN', 'OMEGA'))
     options, ros_arguments = parser.parse_known_args(argv)
+    # As the nodes: UDP only, non-blocking sends (a blocking send across the cut link stalls
+    # this observer as it stalled a node, README "Reliability").
+    choose_dds_profile()
     rclpy.init(args=['observer', *ros_arguments])
     node = rclpy.create_node('two_hosts_observer')
     # The 1 kHz streams on a node no executor spins: taken in bulk (process_helpers.take_all).
@@ -356,7 +360,11 @@ def _nonzero_after(records, cut: float, end: float) -> list:
 
 def test_link_down_and_up(two_hosts):
     """Tracking over the link; link down: zero current at both ends; link up: tracking."""
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='SUBNET')
+    # The test's own loopback profile (conftest) would keep the nodes off the link: they
+    # choose theirs (every interface) as on two robots' computers.
+    env = {name: value for name, value in os.environ.items()
+           if name not in DDS_PROFILE_VARIABLES}
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SUBNET'
     robot, base = two_hosts.prefix(two_hosts.robot), two_hosts.prefix(two_hosts.base)
     processes = []
     try:
@@ -410,7 +418,9 @@ def test_link_down_and_up(two_hosts):
                    lambda record: record['level'] == ord(DiagnosticStatus.ERROR))
     assert command_zero is not None, 'the controller never commanded zero with the link down'
     assert effort_zero is not None, 'the plant never stopped the wheels with the link down'
-    assert error is not None, 'no ERROR diagnostics with the link down'
+    assert error is not None, (
+        f'no ERROR diagnostics with the link down (cut {base_cut:.3f}, up {up:.3f}): '
+        f'{[(round(r["src"], 3), r["level"]) for r in base_eye.records("diagnostics")][-12:]}')
     last_state = max((record for record in states if record['src'] <= robot_cut),
                      key=lambda record: record['src'])
     simulated = effort_zero['stamp'] - last_state['stamp']

@@ -30,8 +30,11 @@ EXIT_CONFIG = 2
 
 #: Where Fast DDS looks for a profile file (its older name first, as Jazzy's Fast DDS 2.14).
 DDS_PROFILE_VARIABLES = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
-#: The profile our nodes start with when none is set: UDP sends that never block (see it).
-DDS_PROFILE = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'fastdds_profile.xml')
+_HERE = os.path.dirname(os.path.abspath(__file__))
+#: The profile our nodes start with when none is set: UDP sends that never block, and SHM.
+DDS_PROFILE = os.path.join(_HERE, 'fastdds_profile.xml')
+#: The same on the loopback interface alone: what the nodes make of LOCALHOST discovery.
+DDS_LOOPBACK_PROFILE = os.path.join(_HERE, 'fastdds_loopback.xml')
 
 _ROS_TYPES = {
     DOUBLE: ParameterType.PARAMETER_DOUBLE,
@@ -178,11 +181,24 @@ def choose_dds_profile(environ=os.environ) -> Optional[str]:
 
     Call it before ``rclpy.init``. Nothing changes when the RMW is not Fast DDS or when the
     user set a profile file of their own; returns the profile set, or None.
+
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (and no ``ROS_STATIC_PEERS``) is served by
+    :data:`DDS_LOOPBACK_PROFILE`, UDP on 127.0.0.1 with unicast discovery there, and the range
+    handed to rmw_fastrtps becomes ``SYSTEM_DEFAULT``: for LOCALHOST, rmw_fastrtps_cpp of
+    Jazzy replaces the profile's transports with its own, shared memory among them, and a
+    SIGKILLed peer then stalls this node's publishing for 1-3 s (README "Reliability").
+    With static peers LOCALHOST is left as it is (their addresses are rmw's to add), shared
+    memory included.
     """
     rmw = environ.get('RMW_IMPLEMENTATION') or 'rmw_fastrtps_cpp'
     if not rmw.startswith('rmw_fastrtps') or any(environ.get(name)
                                                  for name in DDS_PROFILE_VARIABLES):
         return None
+    localhost = environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip().upper() == 'LOCALHOST'
+    if localhost and not environ.get('ROS_STATIC_PEERS', '').strip(' ;'):
+        environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SYSTEM_DEFAULT'
+        environ[DDS_PROFILE_VARIABLES[0]] = DDS_LOOPBACK_PROFILE
+        return DDS_LOOPBACK_PROFILE
     environ[DDS_PROFILE_VARIABLES[0]] = DDS_PROFILE
     return DDS_PROFILE
 
@@ -201,7 +217,8 @@ def run_node(node_factory: Callable[[], Node], name: str,
     spin waits on: the spin returns after the running callback, and the context is shut down
     only after that. One thread spins every callback (on two cores a thread pool
     costs more than it gives). Fast DDS gets the packaged profile first
-    (:func:`choose_dds_profile`), so that no publish blocks the loop when a link goes down.
+    (:func:`choose_dds_profile`), so that no publish blocks the loop when a link goes down
+    or a peer dies.
     """
     profile = choose_dds_profile()
     try:
@@ -216,8 +233,11 @@ def run_node(node_factory: Callable[[], Node], name: str,
         rclpy.try_shutdown()
         return EXIT_CONFIG
     if profile is not None:
-        node.get_logger().info(f'Fast DDS profile {profile} (non-blocking UDP sends); set '
-                               f'{DDS_PROFILE_VARIABLES[0]} to use your own')
+        what = ('UDP on loopback only, no shared memory, for '
+                'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST' if profile == DDS_LOOPBACK_PROFILE
+                else 'shared memory and UDP')
+        node.get_logger().info(f'Fast DDS profile {profile} ({what}, non-blocking UDP sends); '
+                               f'set {DDS_PROFILE_VARIABLES[0]} to use your own')
     stop = Future()
     wake = node.create_guard_condition(lambda: stop.done() or stop.set_result(True))
     for number in (signal.SIGINT, signal.SIGTERM):
