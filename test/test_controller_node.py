@@ -268,16 +268,53 @@ def _controller_with(*overrides):
 
 def test_feedback_trigger_answers_every_state():
     """With controller.trigger feedback, each wheel_states message gives one command."""
-    with _controller_with('controller.trigger:=feedback') as (executor, _, peer):
+    with _controller_with('controller.trigger:=feedback',
+                          'controller.feedback_timeout:=10.0') as (executor, _, peer):
         assert spin_until(executor, lambda: peer.count_subscribers('wheel_states') > 0)
         spin_until(executor, lambda: False, timeout=0.2)
-        assert peer.currents == []  # no timer: nothing without feedback
+        assert peer.currents == []  # no timer, and the watchdog is 10 s away
         for _ in range(5):
             peer.publish_states([0.0] * 4)
             spin_until(executor, lambda: False, timeout=0.05)
         assert spin_until(executor, lambda: len(peer.currents) == 5)
         spin_until(executor, lambda: False, timeout=0.2)
         assert len(peer.currents) == 5
+
+
+def test_feedback_trigger_zeroes_the_current_when_the_states_stop():
+    """
+    The feedback trigger's watchdog: states stop, zero current after the timeout, repeated.
+
+    Without it a controller triggered by its feedback went silent when the plant died, its
+    last command standing for the robot's own watchdog to catch.
+    """
+    timeout = 0.2
+    with _controller_with('controller.trigger:=feedback',
+                          f'controller.feedback_timeout:={timeout}') as (executor, node, peer):
+        assert spin_until(executor, lambda: peer.count_subscribers('wheel_states') > 0)
+        assert spin_until(executor, lambda: node.count_publishers('wheel_states') > 0)
+        peer.publish_twist(1.0, 0.0, 0.0)
+        spin_until(executor, lambda: False, timeout=0.1)
+        for _ in range(20):
+            peer.publish_states([0.0] * 4)
+            spin_until(executor, lambda: False, timeout=0.01)
+        assert spin_until(executor, lambda: node.control_steps >= 20)
+        assert any(value != 0.0 for value in peer.currents[-1]), 'no current while driving'
+        steps = node.control_steps
+        spin_until(executor, lambda: False, timeout=5.5 * timeout)
+        watchdog = node.control_steps - steps
+        # One at timeout + a period after the last state, then one each such period.
+        assert 3 <= watchdog <= 5, watchdog
+        assert spin_until(executor, lambda: len(peer.currents) >= steps + watchdog)
+        assert all(value == 0.0 for value in peer.currents[-1])
+        assert node.controller.feedback_timeouts == 1
+        # A retune of the timeout retimes the watchdog.
+        result = _set(executor, peer, 'controller.feedback_timeout', 2.0)
+        assert result.successful, result.reason
+        spin_until(executor, lambda: False, timeout=2.5 * timeout)
+        steps = node.control_steps
+        spin_until(executor, lambda: False, timeout=5.0 * timeout)
+        assert node.control_steps == steps
 
 
 def test_sim_time_control_waits_for_clock():
@@ -309,7 +346,8 @@ def test_a_backlog_of_states_is_read_in_one_callback_and_the_newest_stands():
     Before, the executor handed the node one state a pass: in ``ssl_omni run --realtime`` the
     queue of 10 stayed full and each control step used a state 10-12 periods old.
     """
-    with _controller_with('controller.trigger:=feedback') as (executor, node, peer):
+    with _controller_with('controller.trigger:=feedback',   # the watchdog 10 s away
+                          'controller.feedback_timeout:=10.0') as (executor, node, peer):
         assert spin_until(executor, lambda: peer.count_subscribers('wheel_states') > 0)
         assert spin_until(executor, lambda: node.count_publishers('wheel_states') > 0)
         # Ten states (the queue's depth) in the queue before the controller's callback runs.

@@ -15,7 +15,9 @@ namespace):
 
 Off lockstep each wheel_states callback reads every state queued, and the newest valid one
 stands; with ``controller.trigger: feedback`` that callback triggers a control step instead of
-a timer. With ``controller.lockstep`` there is no control timer either: each wheel_states
+a timer, and a watchdog that every state resets runs one (zero current, as the timer would)
+when no state came for ``controller.feedback_timeout`` plus a period, then again every as
+long while the states stay away. With ``controller.lockstep`` there is no control timer either: each wheel_states
 message is answered once, when the cmd_vel stamped at its time has arrived, and both stamps
 are the time.
 """
@@ -114,6 +116,12 @@ class OmniControllerNode(Node):
         if not (self._lockstep or self._on_feedback):
             self.create_timer(1.0 / params.controller.rate_hz, self._on_control_timer,
                               callback_group=control)
+        self._watchdog = None
+        if self._on_feedback:
+            # No timer steps the loop here, so when the states stop nothing would: a watchdog,
+            # reset by every state, runs the step (zero current) once they are overdue.
+            self._watchdog = self.create_timer(self._watchdog_period(params.controller),
+                                               self._on_control_timer, callback_group=control)
         self.create_timer(DIAGNOSTICS_PERIOD, self._on_diagnostics_timer)
         self.get_logger().info(
             f'{params.controller.mode} control of {self._model.wheel_count} wheels at '
@@ -188,6 +196,12 @@ class OmniControllerNode(Node):
             self._take_state(waiting, waiting_info)
         if self._on_feedback:
             self._on_control_timer()
+            self._watchdog.reset()
+
+    @staticmethod
+    def _watchdog_period(controller) -> float:
+        """Return the feedback trigger's watchdog period: the feedback timeout and a period."""
+        return controller.feedback_timeout + 1.0 / controller.rate_hz
 
     def _waiting_states(self):
         """Yield the (message, info) pairs queued on wheel_states, oldest first."""
@@ -246,6 +260,10 @@ class OmniControllerNode(Node):
             setup, self._pending_setup = self._pending_setup, None
         if setup is not None:
             self._controller.apply(setup)
+            if self._watchdog is not None:     # controller.feedback_timeout may have changed
+                period = self._watchdog_period(self._controller.params.controller)
+                self._watchdog.timer_period_ns = int(round(period * 1e9))
+                self._watchdog.reset()
         output = self._controller.step(time_now)
         try:
             currents = array_to_float64_multi_array(output.currents)
