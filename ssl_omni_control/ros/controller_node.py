@@ -17,9 +17,9 @@ Off lockstep each wheel_states callback reads every state queued, and the newest
 stands; with ``controller.trigger: feedback`` that callback triggers a control step instead of
 a timer, and a watchdog that every state resets runs one (zero current, as the timer would)
 when no state came for ``controller.feedback_timeout`` plus a period, then again every as
-long while the states stay away. With ``controller.lockstep`` there is no control timer either: each wheel_states
-message is answered once, when the cmd_vel stamped at its time has arrived, and both stamps
-are the time.
+long while the states stay away. With ``controller.lockstep`` there is no control timer
+either: each wheel_states message is answered once, when the cmd_vel stamped at its time has
+arrived, and both stamps are the time.
 """
 
 import collections
