@@ -15,7 +15,7 @@ setup(
         ('share/' + PACKAGE_NAME, ['package.xml']),
         ('share/' + PACKAGE_NAME + '/config', glob('config/*.yaml')),
     ],
-    install_requires=['setuptools', 'numpy', 'scipy', 'PyYAML', 'matplotlib', 'tqdm',
+    install_requires=['setuptools', 'numpy', 'scipy', 'numba', 'PyYAML', 'matplotlib', 'tqdm',
                       'mcap-ros2-support', 'protobuf'],
     package_data={'ssl_omni_control.ros': ['fastdds_profile.xml', 'fastdds_loopback.xml'],
                   'ssl_omni_sim.grsim.proto': ['*.proto']},

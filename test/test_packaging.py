@@ -61,8 +61,8 @@ def test_package_xml_declares_dependencies():
     assert '<package format="3">' in text
     assert '<build_type>ament_python</build_type>' in text
     for dependency in ('rclpy', 'geometry_msgs', 'nav_msgs', 'sensor_msgs', 'std_msgs',
-                       'diagnostic_msgs', 'python3-numpy', 'python3-scipy', 'python3-yaml',
-                       'python3-protobuf'):
+                       'diagnostic_msgs', 'python3-numpy', 'python3-scipy', 'python3-numba',
+                       'python3-yaml', 'python3-protobuf'):
         assert f'<exec_depend>{dependency}</exec_depend>' in text
     assert '<test_depend>python3-pytest</test_depend>' in text
 

@@ -27,6 +27,7 @@ from ssl_omni_sim.plant.effects import (BodyVelocityProduct, ContactError, coulo
                                         DryFriction, Effect, FloorContact, MotorDriver,
                                         plant_effects, TractionDynamics)
 from ssl_omni_sim.plant.integrators.rosenbrock import EffectRates, RosenbrockIntegrator
+from ssl_omni_sim.plant.integrators.traction_kernel import TractionKernel
 from ssl_omni_sim.plant.integrators.traction_rates import fusable, TractionRates
 from ssl_omni_sim.plant.omni_plant import OmniPlant
 from ssl_omni_sim.plant.system import EffectSum
@@ -264,20 +265,19 @@ def _random_states(model, rng, count):
     ('report', {'floor.mu': 0.9, 'floor.cm_height': 0.1}),
 ])
 def test_the_fused_rates_are_the_effects_sum_and_its_jacobian(layout, overrides):
-    """Fused rates = the effect sum (rate, books, current, mode, J); J = central differences."""
+    """Compiled rates = the effect sum (rate, books, current, mode, J); J = central differences."""
     params = traction_params(layout, **overrides)
     model = OmniModel(params)
     base, driver, further = plant_effects(model)
     system = EffectSum(base, driver, further)
     assert fusable(system)
-    fused, generic = TractionRates(system), EffectRates(system)
+    fused, generic = OmniPlant(params)._rosenbrock, EffectRates(system)
+    assert isinstance(fused, TractionKernel)
     rng = np.random.default_rng(7)
     modes, lifted = set(), 0
     for z, command in _random_states(model, rng, 12):
-        fused.set_command(command)
         generic.set_command(command)
-        fused.mark_stale()
-        mine, theirs = fused.evaluate(z.copy(), True), generic.evaluate(z.copy(), True)
+        mine, theirs = fused.evaluate(z.copy(), command), generic.evaluate(z.copy(), True)
         assert mine.mode == theirs.mode
         modes.add(mine.mode)
         assert np.array_equal(mine.saturated, theirs.saturated)
@@ -290,8 +290,8 @@ def test_the_fused_rates_are_the_effects_sum_and_its_jacobian(layout, overrides)
         for column in range(len(z)):
             step = np.zeros(len(z))
             step[column] = 1e-7 * max(1.0, abs(z[column]))
-            numeric[:, column] = (fused.evaluate(z + step).rate
-                                  - fused.evaluate(z - step).rate) / (2.0 * step[column])
+            numeric[:, column] = (fused.evaluate(z + step, command).rate
+                                  - fused.evaluate(z - step, command).rate) / (2.0 * step[column])
         assert_allclose(mine.jacobian, numeric, rtol=0.0, atol=1e-6 * scale)
     if params.plant.driver == 'voltage_limited':
         assert len(modes) > 1           # saturated wheels were among the states
@@ -319,10 +319,10 @@ def test_a_run_on_the_fused_rates_equals_one_on_the_effects_sum(reuse):
     """
     params = traction_params('skewed', **DRY)
     fused, generic = OmniPlant(params), OmniPlant(params, effects=[NoEffect()])
-    assert isinstance(fused._rosenbrock.rates, TractionRates)
+    assert isinstance(fused._rosenbrock, TractionKernel)
     assert isinstance(generic._rosenbrock.rates, EffectRates)
     if not reuse:
-        fused._rosenbrock.rates.jacobian_drift = 0.0
+        fused._rosenbrock.jacobian_drift = 0.0
     agree = 1e-9 if not reuse else 3e-4
     for mine, theirs in zip(run_segments(fused, DRIVING[:3]), run_segments(generic, DRIVING[:3])):
         for name in ('wheel_speeds', 'true_twist', 'true_pose', 'slip_speeds', 'normal_loads',
@@ -330,7 +330,7 @@ def test_a_run_on_the_fused_rates_equals_one_on_the_effects_sum(reuse):
             expected = np.asarray(getattr(theirs, name))
             assert_allclose(getattr(mine, name), expected, rtol=0.0,
                             atol=agree * max(1.0, np.abs(expected).max()), err_msg=name)
-    jacobians = fused._rosenbrock.rates.jacobians
+    jacobians = fused._rosenbrock.jacobians
     assert jacobians < 0.2 * fused.substep_counts.accepted if reuse else jacobians > 1000
 
 

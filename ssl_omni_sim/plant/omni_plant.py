@@ -20,11 +20,11 @@ any effect given to the plant. Three integrators (:mod:`ssl_omni_sim.plant.integ
 ``'exact'``, the per-mode exact zero-order hold with its proven fast step, when every effect
 is linear per mode (``seed``); ``'general'``, integrating-factor RK4 on sub-steps of at most
 ``max_substep``, for any sum on the wheel states; ``'rosenbrock'``, adaptive linearly
-implicit sub-steps for stiff sums (``traction``'s contact), for any sum. Without slip the
-pose follows the body twist ``v_r = r M⁺ omega_w`` (eq. 7) on the SE(2) arc of each piece;
-with ``traction`` that is the wheel odometry (:attr:`PlantSample.pose`), and the true pose
-(:attr:`PlantSample.true_pose`) follows the body's own twist. Numerics, error bounds and
-cost: ``docs/plant_numerics.md``.
+implicit sub-steps for stiff sums (``traction``'s contact, its step compiled with numba), for
+any sum. Without slip the pose follows the body twist ``v_r = r M⁺ omega_w`` (eq. 7) on the
+SE(2) arc of each piece; with ``traction`` that is the wheel odometry
+(:attr:`PlantSample.pose`), and the true pose (:attr:`PlantSample.true_pose`) follows the
+body's own twist. Numerics, error bounds and cost: ``docs/plant_numerics.md``.
 
 A command with the wrong length or a non-finite value raises :class:`PlantInputError` and
 changes nothing. :meth:`OmniPlant.reset` resets the physical state only (the simulated time
@@ -333,6 +333,8 @@ class OmniPlant:
         self._exact: Optional[ExactIntegrator] = None
         self._general: Optional[GeneralIntegrator] = None
         self._rosenbrock: Optional[RosenbrockIntegrator] = None
+        #: traction's compiled integrator (also ``_rosenbrock``: the same counters).
+        self._kernel = None
         if choice == 'exact' or (choice == 'auto' and reason is None):
             self._exact = exact = ExactIntegrator(
                 system, self._period, self._twist_map, self._projector,
@@ -369,11 +371,23 @@ class OmniPlant:
         if 'body_twist' in layout:
             twist = layout['body_twist']
             tolerance[twist] = (slip, slip, slip / float(np.mean(robot.wheel_distances)))
-        rates = TractionRates(system) if fusable(system) else EffectRates(system)
-        self._rosenbrock = RosenbrockIntegrator(rates, self._period, max_substep, tolerance)
-        # The floor at a state: the fused rates keep the contact they computed there.
-        self._floor_state = (rates.contact if isinstance(rates, TractionRates)
-                             else self._effect_floor_state)
+        if fusable(system):
+            # Imported here: numba (its import alone takes about 0.5 s) only for traction.
+            from ssl_omni_sim.plant.integrators.traction_kernel import TractionKernel
+            self._kernel = kernel = TractionKernel(TractionRates(system), self._period,
+                                                   max_substep, tolerance, self._twist_map,
+                                                   self._projector)
+            if self._velocity is not None:           # update_params: the state goes on
+                kernel.set_velocity(self._velocity)
+            self._rosenbrock = kernel
+            self._floor_state = kernel.contact
+            self._spans = tuple(kernel.span(name) for name in (
+                'velocity', 'travel', 'means', 'voltages', 'limited', 'slip', 'loads',
+                'commanded', 'twist', 'scalars'))
+        else:
+            self._rosenbrock = RosenbrockIntegrator(EffectRates(system), self._period,
+                                                    max_substep, tolerance)
+            self._floor_state = self._effect_floor_state
         self._speed_rows = layout['wheel_speeds']
         self._twist_rows = layout['body_twist'] if self._slipping else None
 
@@ -634,6 +648,8 @@ class OmniPlant:
                 velocity[layout['body_twist']] = true_twist
             self._velocity = _read_only(velocity[layout.velocity].copy())
             self._rosenbrock.reset()
+            if self._kernel is not None:
+                self._kernel.set_velocity(self._velocity)
         self._command = None
         self._command_step = self._step_index
         self._energy = [0.0] * len(self._system.integral_names)
@@ -675,6 +691,8 @@ class OmniPlant:
             command = self._no_command      # the watchdog: zero current
         exact = self._exact
         if exact is None:
+            if self._kernel is not None:
+                return self._traction_step(command, tripped)
             if self._rosenbrock is not None:
                 return self._rosenbrock_step(command, tripped)
             return self._located_step(command, tripped)
@@ -745,8 +763,50 @@ class OmniPlant:
                             self._base.kinetic_energy(speeds), result.switches,
                             self._rigid_floor(speeds, result.rate))
 
+    def _traction_step(self, command: List[float], tripped: bool) -> PlantSample:
+        """Integrate a step of ``traction`` on its compiled integrator (traction_kernel)."""
+        out = self._kernel.step(command).copy()
+        # The sample's arrays: read-only views of the copy of what the kernel wrote.
+        out.setflags(write=False)
+        (velocity, travel, means, voltages, limited, slip, loads, commanded, twist,
+         scalars) = self._spans
+        (electrical, copper, friction, forward, left, turn, null, kinetic, lifted, switches,
+         _, _, _) = out[scalars].tolist()
+        energy = self._energy
+        energy[0] += electrical
+        energy[1] += copper
+        energy[2] += friction
+        period, n = self._period, self._count
+        self._velocity = state = out[velocity]
+        speeds, body = state[:n], state[n:]
+        odometry_twist = out[twist]
+        end_twist = tuple(odometry_twist.tolist())
+        # One SE(2) arc per plant step for each pose, with the step's travel (as the exact
+        # integrator's): the wheel odometry of the angles, the true pose of the body twist.
+        self._pose = se2.advance_pose(self._pose, forward, left, turn, self._twist, end_twist,
+                                      period)
+        self._twist = end_twist
+        body_twist = tuple(body.tolist())
+        steps = out[travel]
+        forward, left, turn = steps[n:].tolist()
+        self._true_pose = se2.advance_pose(self._true_pose, forward, left, turn,
+                                           self._true_twist, body_twist, period)
+        self._true_twist = body_twist
+        self._speeds = speeds
+        self._angles = angles = _read_only(self._angles + steps[:n])
+        self._step_index += 1
+        self._located_steps += 1
+        poses = _read_only(np.array(self._pose + self._true_pose))
+        return PlantSample(
+            self._step_index * period, speeds,
+            self._measure(speeds) if self._noise_std > 0.0 else speeds, angles,
+            out[commanded], out[means], out[voltages], _read_only(out[limited] != 0.0),
+            odometry_twist, poses[:3], null, tripped, int(switches), energy[0], energy[1],
+            energy[2], self._gear_loss_fraction * (energy[0] - energy[1]), kinetic, out[slip],
+            out[loads], int(lifted), body, poses[3:])
+
     def _rosenbrock_step(self, command: List[float], tripped: bool) -> PlantSample:
-        """Integrate a step on the Rosenbrock integrator (``traction``, or any sum)."""
+        """Integrate a step on the Rosenbrock integrator (any sum but the fused traction)."""
         currents = _read_only(np.array(command))
         result: RosenbrockStep = self._rosenbrock.step(self._velocity, currents)
         energy = self._energy

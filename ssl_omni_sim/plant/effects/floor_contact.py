@@ -41,6 +41,13 @@ class ContactError(ArithmeticError):
     """The floor's forces would tip the robot over: ``I - P T`` is (nearly) singular."""
 
 
+def tipping_error(determinant: float, mu: float) -> ContactError:
+    """Return the :class:`ContactError` of a determinant of ``I - P T`` at or below the limit."""
+    return ContactError(f'the floor forces would tip the robot over (det(I - P T) = '
+                        f'{determinant:.3g}): floor.mu {mu:g} times floor.cm_height is too '
+                        'large for this layout')
+
+
 def horizontal_force(coefficients, mu: float) -> tuple:
     """
     Return the floor's horizontal force F_h [N] and (I - P T)⁻¹, both as float tuples.
@@ -55,9 +62,7 @@ def horizontal_force(coefficients, mu: float) -> tuple:
     a, b, c, d = 1.0 - x00, -x01, -x10, 1.0 - x11
     determinant = a * d - b * c
     if not determinant > TIPPING_DETERMINANT:
-        raise ContactError(f'the floor forces would tip the robot over (det(I - P T) = '
-                           f'{determinant:.3g}): floor.mu {mu:g} times floor.cm_height is '
-                           'too large for this layout')
+        raise tipping_error(determinant, mu)
     inverse = (d / determinant, -b / determinant, -c / determinant, a / determinant)
     return (inverse[0] * b0 + inverse[1] * b1, inverse[2] * b0 + inverse[3] * b1), inverse
 

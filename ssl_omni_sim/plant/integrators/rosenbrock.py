@@ -26,10 +26,10 @@ states (the energy books) and the mean applied current are quadratures on the tw
 order).
 
 The right-hand side comes from an evaluator: :class:`EffectRates` sums the effects of any
-:class:`~ssl_omni_sim.plant.system.EffectSum`;
-:class:`~ssl_omni_sim.plant.integrators.traction_rates.TractionRates` is the same sum for
-the traction model's effects, fused (a test proves the two equal). See
-``docs/plant_numerics.md`` for the accuracy measured against stiff ODE solvers.
+:class:`~ssl_omni_sim.plant.system.EffectSum`. The traction model's sum does not come here:
+:class:`~ssl_omni_sim.plant.integrators.traction_kernel.TractionKernel` runs this method on
+its fused law, compiled (tests prove the two equal). See ``docs/plant_numerics.md`` for the
+accuracy measured against stiff ODE solvers.
 """
 
 import math
@@ -177,7 +177,7 @@ class RosenbrockIntegrator:
 
     Parameters
     ----------
-    rates : EffectRates or TractionRates
+    rates : EffectRates
         The right-hand side of the ``size`` velocity states.
     period : float
         The plant's step [s]; every step ends on it.
