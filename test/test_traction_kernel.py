@@ -8,15 +8,21 @@ decisions (sub-steps, rejections, Jacobian reuse). From the same state under the
 commands their plant steps agree to round-off: allowed 1e-12 of each quantity's scale.
 """
 
+from dataclasses import replace
+
+from batch_helpers import SCENARIO
 import numpy as np
 from numpy.testing import assert_allclose, assert_array_equal
 import pytest
 
 from ssl_omni_control.model.dynamics import OmniModel
 from ssl_omni_sim.batch.traction import BatchTraction
+from ssl_omni_sim.plant.effects import ContactError
 from ssl_omni_sim.plant.integrators import traction_kernel
 from ssl_omni_sim.plant.integrators.traction_kernel import TractionKernel
 from ssl_omni_sim.plant.omni_plant import DEFAULT_MAX_SUBSTEP, DEFAULT_TOLERANCE, OmniPlant
+from ssl_omni_sim.studies.lockstep import run_lockstep
+from test_batch_traction import _floors
 from test_plant import make_params
 
 #: Agreement of the two steps, relative to each quantity's largest value.
@@ -113,3 +119,23 @@ def test_the_kernel_takes_float64_vectors_only_and_the_plant_gives_them():
     with pytest.raises(TypeError, match='No matching definition'):
         traction_kernel._step(kernel._constants, kernel._state, np.zeros(4, int), kernel.out)
     assert len(traction_kernel._step.signatures) == 1
+
+
+def test_a_step_the_floor_refuses_leaves_the_state_as_it_was():
+    """A floor that would tip the robot: ContactError, the state as before the step."""
+    tipping = _floors()[2]
+    tipping = tipping.replace(floor=replace(tipping.floor, cm_height=0.1, mu=1.0))
+    plant = OmniPlant(tipping)
+    states = []
+    step = plant.step
+
+    def recorded_step():
+        states.append(plant.state.copy())
+        return step()
+
+    plant.step = recorded_step
+    with pytest.raises(ContactError, match='tip the robot over'):
+        run_lockstep(tipping, SCENARIO, plant=plant)
+    assert len(states) > 1
+    assert_array_equal(plant.state, states[-1])
+    assert_array_equal(plant._rosenbrock._z, states[-1][plant.layout.velocity])

@@ -489,7 +489,7 @@ def _step(c, state, command, out):
 
     ROS2 with adaptive sub-steps ending on the plant step (RosenbrockIntegrator.step, the
     same decisions); then the sample's readouts. Return :data:`OK`, or :data:`TIPPING`
-    (the determinant in ``out``) or :data:`SINGULAR`, the state then partly advanced.
+    (the determinant in ``out``) or :data:`SINGULAR`, z then unchanged.
     """
     n, k = int(c[_COUNT]), int(c[_DRY_COUNT])
     v, m = n + 3, 2 * n
@@ -498,7 +498,8 @@ def _step(c, state, command, out):
     period, min_substep = c[_PERIOD], c[_MIN_SUBSTEP]
     shortest = min_substep * (1.0 + _TOLERANCE)
     weights = _part(c, c, _WEIGHTS)
-    z = _part(state, c, _Z)
+    # A copy: the state's z moves only when the whole step succeeded.
+    z = _part(state, c, _Z).copy()
     scratch = np.empty(5 * m + 6)
     vectors = np.zeros((9, v))
     rate, stage_rate, k1, k2, predicted, difference, end, travel, scaled = (
@@ -588,7 +589,10 @@ def _step(c, state, command, out):
     scalars[_ACCEPTED] += pieces
     scalars[_REJECTED] += rejected
     scalars[_FORCED] += forced
-    return _readout(c, z, command, travel, totals, scratch, out, switches, rejected, forced)
+    status = _readout(c, z, command, travel, totals, scratch, out, switches, rejected, forced)
+    if status == OK:
+        _part(state, c, _Z)[:] = z
+    return status
 
 
 @_compiled()
