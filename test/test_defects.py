@@ -589,3 +589,50 @@ def test_dds_profile_is_chosen_only_where_none_is():
         environ = dict(chosen)
         assert choose_dds_profile(environ) is None
         assert environ == chosen
+
+
+def test_run_node_spins_without_piling_callbacks_on_its_stop_future(monkeypatch):
+    """
+    run_node's spin adds nothing per pass: a node spins for hours on its one stop future.
+
+    With ``rclpy.spin_until_future_complete`` Jazzy's executor added a done callback to that
+    future at every pass (``spin_once_until_future_complete``): at 1 kHz both nodes' memory
+    grew about 30 MiB a minute (``make soak``).
+    """
+    from rclpy.node import Node
+    from rclpy.task import Future
+    from ssl_omni_control.ros import parameters
+
+    futures = []
+
+    class CountingFuture(Future):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.callbacks_added = 0
+            futures.append(self)
+
+        def add_done_callback(self, callback):
+            self.callbacks_added += 1
+            super().add_done_callback(callback)
+
+    ticks = []
+
+    def factory():
+        node = Node('run_node_spin_test')
+
+        def tick():
+            ticks.append(None)
+            if len(ticks) == 300:
+                os.kill(os.getpid(), signal.SIGINT)    # run_node's own handler: stop
+        node.create_timer(0.001, tick)
+        return node
+
+    monkeypatch.setattr(parameters, 'Future', CountingFuture)
+    handlers = {number: signal.getsignal(number) for number in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        assert parameters.run_node(factory, 'run_node_spin_test', args=[]) == 0
+    finally:
+        for number, handler in handlers.items():
+            signal.signal(number, handler)
+    assert len(ticks) >= 300
+    assert [future.callbacks_added for future in futures] == [0]

@@ -214,9 +214,10 @@ def run_node(node_factory: Callable[[], Node], name: str,
     shuts the context down at once, so a callback running at that moment would publish on a
     dead context and end the node with a traceback. Here the signal only triggers a guard
     condition, whose callback (run by the executor like any other) completes the future the
-    spin waits on: the spin returns after the running callback, and the context is shut down
+    spin loop checks: the loop ends after the running callback, and the context is shut down
     only after that. One thread spins every callback (on two cores a thread pool
-    costs more than it gives). Fast DDS gets the packaged profile first
+    costs more than it gives), with ``spin_once``: Jazzy's ``spin_until_future_complete``
+    leaks a callback a pass. Fast DDS gets the packaged profile first
     (:func:`choose_dds_profile`), so that no publish blocks the loop when a link goes down
     or a peer dies.
     """
@@ -243,8 +244,13 @@ def run_node(node_factory: Callable[[], Node], name: str,
     for number in (signal.SIGINT, signal.SIGTERM):
         signal.signal(number, lambda *_: wake.trigger())
     executor = SingleThreadedExecutor()
+    executor.add_node(node)
     try:
-        rclpy.spin_until_future_complete(node, stop, executor=executor)
+        # Not rclpy.spin_until_future_complete: Jazzy's executor adds a done callback to the
+        # future at every pass (spin_once_until_future_complete), and a node spins for hours
+        # on this one: its memory grew about 30 MiB a minute at 1 kHz. spin_once adds nothing.
+        while not stop.done():
+            executor.spin_once()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
