@@ -24,6 +24,7 @@ allows; until the first answer comes (the peers may still be discovering each ot
 publishes its state again every :data:`LOCKSTEP_REPEAT` seconds.
 """
 
+import sys
 import time
 from typing import Optional
 
@@ -65,6 +66,8 @@ FREE_RUN_TICK = 1e-4
 LOCKSTEP_REPEAT = 0.1
 #: Wall-clock period of the diagnostics [s].
 DIAGNOSTICS_PERIOD = 1.0
+#: The compiled traction step's module: its first import on a machine compiles it.
+KERNEL_MODULE = 'ssl_omni_sim.plant.integrators.traction_kernel'
 
 
 class OmniPlantNode(Node):
@@ -74,6 +77,10 @@ class OmniPlantNode(Node):
         super().__init__('omni_plant', **kwargs)
         self._config = NodeParameters(self, PLANT_SCHEMA, on_change=self._check_change)
         params = self._config.params
+        if params.plant.model == 'traction' and KERNEL_MODULE not in sys.modules:
+            # Said before the wait: numba compiles the step on a machine's first start.
+            self.get_logger().info('traction: loading its compiled step (numba; the first '
+                                   'start on a machine compiles it, 15-40 s)')
         self._plant = OmniPlant(params)
         self._names = wheel_joint_names(params.robot.wheel_count)
         # Published every step: one message of each, refilled (building one costs more).
