@@ -27,6 +27,7 @@ import time
 from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import pytest
+from ssl_omni_control.ros.parameters import DDS_PROFILE_VARIABLES
 
 #: The repository and the folder of the package's console scripts (the running venv's).
 ROOT = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
@@ -40,6 +41,21 @@ BIN = os.path.dirname(sys.executable)
 #: delay far past the one the LQR is designed for, and the loop rang (odom omega +-26 rad/s).
 #: ``ssl_omni run --realtime`` does the same; the README's Reliability section says why.
 PACED_PLANT = {'plant.max_steps_per_command': 2}
+
+
+def discovery_environment(discovery_range: str) -> Dict[str, str]:
+    """
+    Return the test's environment with ``discovery_range`` and no Fast DDS profile file.
+
+    The test process runs on the profile conftest chose; without the file a node chooses its
+    own (``choose_dds_profile``) for ``ROS_AUTOMATIC_DISCOVERY_RANGE=discovery_range``, as a
+    user's node would.
+    """
+    environ = {name: value for name, value in os.environ.items()
+               if name not in DDS_PROFILE_VARIABLES}
+    environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery_range
+    return environ
+
 
 #: prctl(2) option: a signal for the child when the thread that started it ends.
 _PR_SET_PDEATHSIG = 1

@@ -23,9 +23,8 @@ import os
 import subprocess
 import sys
 
-from process_helpers import config_path, NodeProcess
+from process_helpers import config_path, discovery_environment, NodeProcess
 import pytest
-from ssl_omni_control.ros.parameters import DDS_PROFILE_VARIABLES
 
 pytestmark = pytest.mark.ros
 
@@ -66,14 +65,6 @@ rclpy.try_shutdown()
 """
 
 
-def _localhost_environment() -> dict:
-    environ = {name: value for name, value in os.environ.items()
-               if name not in DDS_PROFILE_VARIABLES}
-    environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    environ.pop('ROS_STATIC_PEERS', None)
-    return environ
-
-
 def _udp_addresses(pid: int) -> list:
     """Return the local addresses (hex, as /proc/net/udp gives them) of a process's UDP sockets."""
     inodes = set()
@@ -103,7 +94,7 @@ def _threads(pid: int) -> list:
 
 def test_localhost_node_uses_loopback_udp_and_talks_to_plain_localhost_processes():
     """A plant on LOCALHOST: no shared memory, UDP on 127.0.0.1, heard both ways."""
-    environ = _localhost_environment()
+    environ = discovery_environment('LOCALHOST')   # conftest removed ROS_STATIC_PEERS
     plant = NodeProcess('omni_plant', CONFIG, env=environ)
     try:
         assert plant.wait_for_output('loopback only', TIMEOUT), plant.output()[-2000:]

@@ -179,21 +179,22 @@ def first_after(records, start: float, condition=lambda value: True):
                  if record[0] > start and condition(record[2])), None)
 
 
+def _gaps(records, start: float, end: float) -> list:
+    """Return the times between successive samples from the last one at ``start`` to ``end``."""
+    times = sorted(source for source, _, _ in records if source <= end)
+    times = [time_ for time_ in times if time_ <= start][-1:] + [
+        time_ for time_ in times if time_ > start]
+    return [later - earlier for earlier, later in zip(times, times[1:])]
+
+
 def stalled(records, start: float, end: float) -> float:
     """Return how long the publisher of ``records`` did not run between ``start`` and ``end``."""
-    times = sorted(source for source, _, _ in records if source <= end)
-    before = [time_ for time_ in times if time_ <= start]
-    times = before[-1:] + [time_ for time_ in times if time_ > start]
-    return sum(later - earlier - CONTROL_PERIOD for earlier, later in zip(times, times[1:])
-               if later - earlier > STALL_GAP)
+    return sum(gap - CONTROL_PERIOD for gap in _gaps(records, start, end) if gap > STALL_GAP)
 
 
 def longest_gap(records, start: float, end: float) -> float:
     """Return the longest time between two samples of ``records`` published in [start, end]."""
-    times = sorted(source for source, _, _ in records if source <= end)
-    times = [time_ for time_ in times if time_ <= start][-1:] + [
-        time_ for time_ in times if time_ > start]
-    return max((later - earlier for earlier, later in zip(times, times[1:])), default=0.0)
+    return max(_gaps(records, start, end), default=0.0)
 
 
 def catch_up(executor, observer: Observer, records, until: float) -> None:

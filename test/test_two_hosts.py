@@ -35,13 +35,14 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
-from process_helpers import config_path, NodeProcess, PACED_PLANT, take_all
+from process_helpers import (config_path, discovery_environment, NodeProcess, PACED_PLANT,
+                             take_all)
 import pytest
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from ssl_omni_control.ros.parameters import choose_dds_profile, DDS_PROFILE_VARIABLES
+from ssl_omni_control.ros.parameters import choose_dds_profile
 from std_msgs.msg import Float64MultiArray
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -362,9 +363,7 @@ def test_link_down_and_up(two_hosts):
     """Tracking over the link; link down: zero current at both ends; link up: tracking."""
     # The test's own loopback profile (conftest) would keep the nodes off the link: they
     # choose theirs (every interface) as on two robots' computers.
-    env = {name: value for name, value in os.environ.items()
-           if name not in DDS_PROFILE_VARIABLES}
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SUBNET'
+    env = discovery_environment('SUBNET')
     robot, base = two_hosts.prefix(two_hosts.robot), two_hosts.prefix(two_hosts.base)
     processes = []
     try:
